@@ -1,0 +1,44 @@
+# trms-sim. On a fresh machine with Python 3.11 and make, `make test` and `make run` are the
+# whole set-up: each builds .venv on first use and reinstalls only when pyproject.toml changes.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+OUT ?= runs
+export MUJOCO_GL ?= egl
+
+.PHONY: test lint format run bench bench-quick docs clean .venv
+
+.venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+test: lint
+	$(BIN)/python -m pytest -q
+
+format: $(STAMP)
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
+
+# The project's main job: reproduce the paper (both scenarios, both controllers).
+run: $(STAMP)
+	$(BIN)/trms run experiments/paper_step.toml experiments/paper_circle.toml --out $(OUT)
+	@echo "Open the recordings with:  $(BIN)/rerun $(OUT)/paper_step/*.rrd $(OUT)/paper_circle/*.rrd"
+
+bench: $(STAMP)
+	$(BIN)/python -m pip install --quiet -e ".[dev,bench]"
+	$(BIN)/python -m benchmarks.run --out benchmarks/results.json --docs docs/performance.md
+
+bench-quick: $(STAMP)
+	$(BIN)/python -m benchmarks.run --quick --out $(OUT)/bench-quick.json
+
+clean:
+	rm -rf $(VENV) $(OUT) .pytest_cache .ruff_cache

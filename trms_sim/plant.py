@@ -1,0 +1,435 @@
+"""`Plant`: the MuJoCo TRMS, the "real plant". It knows nothing about controllers.
+
+One physics step is one call of :meth:`Plant.step`. The plant is advanced with MuJoCo's split
+step: ``mj_step1`` computes everything that depends on the position and velocity (so the
+position and velocity sensors describe the *current* instant), the controller's input is set,
+then ``mj_step2`` computes the accelerations and integrates. After ``mj_step`` alone the
+sensors would be one step stale.
+
+State order is the paper's: x = (x1, x2, x3, x4) = (q_yaw, q_pitch, q̇_yaw, q̇_pitch).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from trms_sim.assets import model_path
+from trms_sim.disturbances import JointTorque
+from trms_sim.model import NominalModel, nominal_model
+from trms_sim.params import TABLE1, TRMSParams
+
+__all__ = [
+    "JOINTS",
+    "ACTUATORS",
+    "SENSORS",
+    "MEASUREMENT_LABELS",
+    "ModelError",
+    "SensorModel",
+    "MeasurementModel",
+    "Mismatch",
+    "Plant",
+]
+
+JOINTS = ("yaw", "pitch")
+"""MJCF joint names for x1 and x2."""
+ACTUATORS = ("rotor1", "rotor2")
+"""MJCF actuator names for u1 and u2."""
+SENSORS = (
+    "yaw_angle",
+    "pitch_angle",
+    "yaw_rate",
+    "pitch_rate",
+    "rotor1_thrust",
+    "rotor2_thrust",
+)
+"""MJCF sensor names, in the order of :data:`MEASUREMENT_LABELS`."""
+MEASUREMENT_LABELS = ("x1", "x2", "x3", "x4", "F1", "F2")
+"""The measurement vector: angles [rad], rates [rad/s], applied thrusts [N]."""
+
+
+class ModelError(ValueError):
+    """The MJCF model is missing something the plant needs, or a plant setting is invalid."""
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """What one sensor adds to the truth: bias, Gaussian noise, then quantisation.
+
+    Attributes:
+        noise_std: standard deviation of additive white Gaussian noise, sensor units.
+        bias: constant offset, sensor units.
+        resolution: quantisation step, sensor units; 0 means none.
+    """
+
+    noise_std: float = 0.0
+    bias: float = 0.0
+    resolution: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (self.noise_std >= 0 and self.resolution >= 0 and np.isfinite(self.bias)):
+            raise ModelError("noise_std and resolution must be >= 0 and bias finite")
+
+
+@dataclass(frozen=True)
+class MeasurementModel:
+    """Per-sensor corruption, keyed by measurement label (``x1``..``x4``, ``F1``, ``F2``).
+
+    Off by default. Noise is drawn from ``numpy.random.default_rng(seed)``.
+    """
+
+    sensors: Mapping[str, SensorModel] = field(default_factory=dict)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        unknown = set(self.sensors) - set(MEASUREMENT_LABELS)
+        if unknown:
+            raise ModelError(
+                f"unknown sensor(s) {sorted(unknown)}; allowed: {', '.join(MEASUREMENT_LABELS)}"
+            )
+
+    @property
+    def active(self) -> bool:
+        """True when any sensor is corrupted."""
+        return any(s != SensorModel() for s in self.sensors.values())
+
+    def vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return (noise_std, bias, resolution) as arrays in :data:`MEASUREMENT_LABELS` order."""
+        models = [self.sensors.get(k, SensorModel()) for k in MEASUREMENT_LABELS]
+        return (
+            np.array([s.noise_std for s in models]),
+            np.array([s.bias for s in models]),
+            np.array([s.resolution for s in models]),
+        )
+
+
+def _pair(value: float | Sequence[float], name: str) -> np.ndarray:
+    arr = np.broadcast_to(np.asarray(value, dtype=float), (2,)).copy()
+    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise ModelError(f"mismatch factor {name} must be finite and > 0, got {value}")
+    return arr
+
+
+@dataclass(frozen=True)
+class Mismatch:
+    """Plant-only scale factors, so the plant can differ from the controllers' nominal model.
+
+    A factor of 1 leaves the plant at Table 1. Each must be > 0.
+
+    Attributes:
+        mass: scales the beam mass M (and its inertia).
+        inertia: scales the joint armature J of both hinges (or per hinge, a pair).
+        damping: scales b1 and b2 (or per hinge, a pair).
+        thrust_gain: scales the force each rotor delivers per unit command (or a pair).
+    """
+
+    mass: float = 1.0
+    inertia: float | tuple[float, float] = 1.0
+    damping: float | tuple[float, float] = 1.0
+    thrust_gain: float | tuple[float, float] = 1.0
+
+    def __post_init__(self) -> None:
+        _pair(self.mass, "mass")
+        _pair(self.inertia, "inertia")
+        _pair(self.damping, "damping")
+        _pair(self.thrust_gain, "thrust_gain")
+
+
+def _require(kind: str, names: Sequence[str], model: mujoco.MjModel, obj: mujoco.mjtObj, path):
+    ids = []
+    for name in names:
+        i = mujoco.mj_name2id(model, obj, name)
+        if i < 0:
+            raise ModelError(f"{path}: the model has no {kind} named {name!r} (needs {names})")
+        ids.append(i)
+    return ids
+
+
+class Plant:
+    """The MuJoCo TRMS plant: load, reset, measure, step.
+
+    Args:
+        model: a shipped model name or a path to an MJCF file (default: ``models/trms.xml``).
+        measurement: sensor noise, bias and quantisation (off by default).
+        disturbances: external torques by joint name (none by default).
+        mismatch: plant-only scale factors (none by default).
+        nominal: the nominal model that defines the true lumped disturbance
+            d = q̈ − (A x + B u)[2:]; the paper's eq. (3) by default.
+        timestep_s: physics timestep [s]; the model file's value (1 ms) by default.
+
+    Attributes:
+        model, data: the MuJoCo ``MjModel`` and ``MjData``.
+        time: simulation time [s].
+        state: true state x (copy), paper order.
+        u_applied: the input applied over the last step, after clipping to the limits [N].
+        true_disturbance: the lumped disturbance (d1, d2) at the last step's start [rad/s²].
+    """
+
+    def __init__(
+        self,
+        model: str | Path = "trms",
+        *,
+        measurement: MeasurementModel | None = None,
+        disturbances: Sequence[JointTorque] = (),
+        mismatch: Mismatch | None = None,
+        nominal: NominalModel | None = None,
+        timestep_s: float | None = None,
+    ) -> None:
+        self.path = model_path(model)
+        try:
+            self.model = mujoco.MjModel.from_xml_path(str(self.path))
+        except Exception as exc:  # MuJoCo raises ValueError with the parser's message.
+            raise ModelError(f"{self.path}: MuJoCo could not load the model: {exc}") from exc
+        m = self.model
+        self.joint_ids = _require("joint", JOINTS, m, mujoco.mjtObj.mjOBJ_JOINT, self.path)
+        self.actuator_ids = _require(
+            "actuator", ACTUATORS, m, mujoco.mjtObj.mjOBJ_ACTUATOR, self.path
+        )
+        sensor_ids = _require("sensor", SENSORS, m, mujoco.mjtObj.mjOBJ_SENSOR, self.path)
+        if m.nq != 2 or m.nv != 2 or m.nu != 2:
+            raise ModelError(f"{self.path}: expected 2 hinges and 2 actuators (nq=nv=nu=2)")
+        self.qpos_adr = np.array([m.jnt_qposadr[j] for j in self.joint_ids])
+        self.dof_adr = np.array([m.jnt_dofadr[j] for j in self.joint_ids])
+        self.sensor_adr = np.array([m.sensor_adr[s] for s in sensor_ids])
+        if timestep_s is not None:
+            if not (np.isfinite(timestep_s) and timestep_s > 0):
+                raise ModelError(f"timestep_s must be finite and > 0, got {timestep_s}")
+            m.opt.timestep = float(timestep_s)
+        self.mismatch = mismatch or Mismatch()
+        self._apply_mismatch(self.mismatch)
+        self.nominal = nominal if nominal is not None else nominal_model(TABLE1, m.opt.timestep)
+        self.measurement = measurement or MeasurementModel()
+        self._noise_std, self._bias, self._resolution = self.measurement.vectors()
+        self._corrupt = self.measurement.active
+        self.disturbances = tuple(disturbances)
+        self._dist_dofs = []
+        for dist in self.disturbances:
+            jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, dist.joint)
+            if jid < 0:
+                raise ModelError(
+                    f"disturbance on unknown joint {dist.joint!r}; joints are {', '.join(JOINTS)}"
+                )
+            self._dist_dofs.append(int(m.jnt_dofadr[jid]))
+        self.ctrl_low = m.actuator_ctrlrange[self.actuator_ids, 0].copy()
+        self.ctrl_high = m.actuator_ctrlrange[self.actuator_ids, 1].copy()
+        self.data = mujoco.MjData(m)
+        self._AB = np.hstack([self.nominal.A[2:], self.nominal.B[2:]])
+        self.reset()
+
+    # ---------------------------------------------------------------- setup
+    @property
+    def timestep(self) -> float:
+        """Physics timestep [s]."""
+        return float(self.model.opt.timestep)
+
+    def physical_params(self) -> TRMSParams:
+        """Return the plant's actual parameters (Table 1 with the mismatch applied).
+
+        Read back from the compiled model, so it reflects the MJCF file as loaded.
+        """
+        m = self.model
+        beam = m.body("beam").id
+        arm = m.dof_armature[self.dof_adr]
+        damp = m.dof_damping[self.dof_adr]
+        return TRMSParams(
+            M=float(m.body_mass[beam]),
+            l_c=float(m.body_ipos[beam][0]),
+            l_t=float(m.site("rotor2").pos[0]),
+            J=float(arm.mean()),
+            g=float(-m.opt.gravity[2]),
+            b1=float(damp[0]),
+            b2=float(damp[1]),
+            Ts=self.timestep,
+            u_min=float(m.actuator_ctrlrange[self.actuator_ids[0], 0]),
+            u_max=float(m.actuator_ctrlrange[self.actuator_ids[0], 1]),
+        )
+
+    def _apply_mismatch(self, mm: Mismatch) -> None:
+        m = self.model
+        beam = m.body("beam").id
+        m.body_mass[beam] *= float(mm.mass)
+        m.body_inertia[beam] *= float(mm.mass)
+        m.dof_armature[self.dof_adr] *= _pair(mm.inertia, "inertia")
+        m.dof_damping[self.dof_adr] *= _pair(mm.damping, "damping")
+        # Scaling the motor gain (not the gear) makes the thrust sensor read the real force.
+        m.actuator_gainprm[self.actuator_ids, 0] *= _pair(mm.thrust_gain, "thrust_gain")
+
+    # ---------------------------------------------------------------- state
+    def reset(
+        self,
+        x0: Sequence[float] | np.ndarray | None = None,
+        *,
+        keyframe: str | None = None,
+        seed: int | None = None,
+    ) -> None:
+        """Reset to a keyframe (``"rest"`` by default) or to a given x0 [rad, rad/s].
+
+        Args:
+            x0: initial state (x1, x2, x3, x4); overrides the keyframe.
+            keyframe: name of an MJCF keyframe.
+            seed: reseeds the measurement noise; the measurement model's seed by default.
+        """
+        m, d = self.model, self.data
+        if keyframe is None and x0 is None:
+            keyframe = "rest"
+        if keyframe is not None:
+            kid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, keyframe)
+            if kid < 0:
+                raise ModelError(f"{self.path}: no keyframe named {keyframe!r}")
+            mujoco.mj_resetDataKeyframe(m, d, kid)
+        else:
+            mujoco.mj_resetData(m, d)
+        if x0 is not None:
+            x0 = np.asarray(x0, dtype=float)
+            if x0.shape != (4,) or not np.all(np.isfinite(x0)):
+                raise ValueError(f"x0 must be 4 finite numbers (x1, x2, x3, x4), got {x0!r}")
+            d.qpos[self.qpos_adr] = x0[:2]
+            d.qvel[self.dof_adr] = x0[2:]
+        self._rng = np.random.default_rng(self.measurement.seed if seed is None else seed)
+        self._noise = np.empty((0, 6))
+        self._noise_i = 0
+        self._dist_cache = np.zeros((0, m.nv))
+        self._dist_k0 = 0
+        self._k = 0
+        self.u_applied = np.zeros(2)
+        self.true_disturbance = np.full(2, np.nan)
+        mujoco.mj_step1(m, d)
+
+    @property
+    def time(self) -> float:
+        """Simulation time [s]."""
+        return float(self.data.time)
+
+    @property
+    def state(self) -> np.ndarray:
+        """The true state x = (x1, x2, x3, x4) [rad, rad, rad/s, rad/s], a copy."""
+        d = self.data
+        return np.concatenate([d.qpos[self.qpos_adr], d.qvel[self.dof_adr]])
+
+    def get_state(self) -> np.ndarray:
+        """Return the full integration state (``mj_getState``) for a later :meth:`set_state`."""
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        out = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, self.data, out, spec)
+        return out
+
+    def set_state(self, state: np.ndarray) -> None:
+        """Restore a state saved by :meth:`get_state` (time included)."""
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        mujoco.mj_setState(self.model, self.data, np.asarray(state, dtype=float), spec)
+        self._k = int(round(self.data.time / self.timestep))
+        mujoco.mj_step1(self.model, self.data)
+
+    # ---------------------------------------------------------------- sensing
+    def true_measurement(self) -> np.ndarray:
+        """Return the sensors without corruption, at this instant (labels: MEASUREMENT_LABELS).
+
+        The angle and rate sensors describe the current state; the thrust sensors read the force
+        delivered over the last step (zero before the first step).
+        """
+        return self.data.sensordata[self.sensor_adr].copy()
+
+    def measure(self) -> np.ndarray:
+        """Return what the sensors read now: truth plus bias, noise and quantisation."""
+        y = self.data.sensordata[self.sensor_adr].copy()
+        if self._corrupt:
+            if self._noise_i >= len(self._noise):
+                # Draw noise in blocks: one numpy call per 4096 steps, not per step.
+                self._noise = self._rng.standard_normal((4096, 6)) * self._noise_std
+                self._noise_i = 0
+            y += self._bias + self._noise[self._noise_i]
+            self._noise_i += 1
+            q = self._resolution > 0
+            if q.any():
+                y[q] = np.round(y[q] / self._resolution[q]) * self._resolution[q]
+        return y
+
+    # ---------------------------------------------------------------- stepping
+    def _disturbance_torque(self) -> np.ndarray | None:
+        if not self.disturbances:
+            return None
+        i = self._k - self._dist_k0
+        if i < 0 or i >= len(self._dist_cache):
+            # Sample every disturbance on the next 4096 physics steps in one vectorised call.
+            self._dist_k0 = self._k
+            t = (self._k + np.arange(4096)) * self.timestep
+            cache = np.zeros((4096, self.model.nv))
+            for dof, dist in zip(self._dist_dofs, self.disturbances, strict=True):
+                cache[:, dof] += dist.signal.sample(t)
+            self._dist_cache = cache
+            i = 0
+        return self._dist_cache[i]
+
+    def external_torque(self) -> np.ndarray:
+        """Return the external torque now applied to (x1, x2) [N·m]."""
+        tau = self._disturbance_torque()
+        return np.zeros(2) if tau is None else tau[self.dof_adr].copy()
+
+    def step(self, u: Sequence[float] | np.ndarray) -> None:
+        """Apply u = (u1, u2) [N] as a zero-order hold for one physics step.
+
+        Inputs beyond ``ctrlrange`` are clipped (the applied value is :attr:`u_applied`).
+
+        Raises:
+            ValueError: if u is not two finite numbers.
+        """
+        u = np.asarray(u, dtype=float)
+        if u.shape != (2,) or not (np.isfinite(u[0]) and np.isfinite(u[1])):
+            raise ValueError(f"u must be 2 finite numbers (u1, u2) [N], got {u!r}")
+        m, d = self.model, self.data
+        ua = np.minimum(np.maximum(u, self.ctrl_low), self.ctrl_high)
+        d.ctrl[self.actuator_ids] = ua
+        tau = self._disturbance_torque()
+        if tau is not None:
+            d.qfrc_applied[:] = tau
+        # The nominal model's (A x + B u) rows 3-4, at the state this step starts from.
+        nominal_acc = self._AB @ np.concatenate(
+            [d.qpos[self.qpos_adr], d.qvel[self.dof_adr], ua]
+        )
+        mujoco.mj_step2(m, d)
+        # qacc is the acceleration at the step's start state under ua: the true lumped
+        # disturbance of eq. (3) for that instant is all that the nominal model misses.
+        self.true_disturbance = d.qacc[self.dof_adr] - nominal_acc
+        self.u_applied = ua
+        self._k += 1
+        mujoco.mj_step1(m, d)
+
+    # ---------------------------------------------------------------- linearisation
+    def linearize(
+        self, x: Sequence[float] | np.ndarray, u: Sequence[float] | np.ndarray, eps: float = 1e-6
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Linearise the MuJoCo plant at (x, u): continuous-time A (4×4) and B (4×2).
+
+        Uses ``mjd_transitionFD`` (centred differences) on a copy of the model with implicit
+        Euler damping disabled, so the discrete Jacobian is that of semi-implicit Euler,
+        whose velocity rows are exactly I + Ts·∂q̈/∂(q, q̇) and Ts·∂q̈/∂u. External
+        disturbances are not applied. The plant's own state is left untouched.
+        """
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        m = copy.deepcopy(self.model)
+        m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
+        d = mujoco.MjData(m)
+        d.qpos[self.qpos_adr] = x[:2]
+        d.qvel[self.dof_adr] = x[2:]
+        d.ctrl[self.actuator_ids] = u
+        nv = m.nv
+        Ad = np.zeros((2 * nv, 2 * nv))
+        Bd = np.zeros((2 * nv, m.nu))
+        mujoco.mjd_transitionFD(m, d, eps, True, Ad, Bd, None, None)
+        h = m.opt.timestep
+        # Reorder MuJoCo's (dq, dqvel) tangent coordinates into the paper's state order.
+        idx = np.concatenate([self.dof_adr, nv + self.dof_adr])
+        Ad = Ad[np.ix_(idx, idx)]
+        Bd = Bd[np.ix_(idx, self.actuator_ids)]
+        A = np.zeros((4, 4))
+        A[0, 2] = A[1, 3] = 1.0
+        A[2:, :] = (Ad[2:, :] - np.hstack([np.zeros((2, 2)), np.eye(2)])) / h
+        B = np.zeros((4, 2))
+        B[2:, :] = Bd[2:, :] / h
+        return A, B
