@@ -42,7 +42,10 @@ OPERATING_POINT = np.array([np.pi / 2, np.pi / 16, 0.0, 0.0])
 
 
 def mass_matrix(q: np.ndarray, p: TRMSParams = TABLE1) -> np.ndarray:
-    """Return M(q) = diag(M l_c² cos²(q2) + J, M l_c² + J) [kg·m²] (erratum: cos², not cos²(2q2))."""
+    """Return M(q) = diag(M l_c² cos²(q2) + J, M l_c² + J) [kg·m²].
+
+    Erratum resolved: the paper prints cos²(2 q2) in M(q) and cos(x2) in f; both are cos²(q2).
+    """
     return np.diag([p.I1(q[1]), p.I2])
 
 

@@ -388,9 +388,7 @@ class Plant:
         if tau is not None:
             d.qfrc_applied[:] = tau
         # The nominal model's (A x + B u) rows 3-4, at the state this step starts from.
-        nominal_acc = self._AB @ np.concatenate(
-            [d.qpos[self.qpos_adr], d.qvel[self.dof_adr], ua]
-        )
+        nominal_acc = self._AB @ np.concatenate([d.qpos[self.qpos_adr], d.qvel[self.dof_adr], ua])
         mujoco.mj_step2(m, d)
         # qacc is the acceleration at the step's start state under ua: the true lumped
         # disturbance of eq. (3) for that instant is all that the nominal model misses.

@@ -282,7 +282,7 @@ class RandomGust(Signal):
 
 @dataclass(frozen=True)
 class DiscreteGust(Signal):
-    """A "1 − cosine" discrete gust of peak ``amplitude`` lasting ``duration_s`` from ``start_s``."""
+    """A "1 − cosine" discrete gust of peak ``amplitude`` lasting ``duration_s``."""
 
     amplitude: float
     start_s: float
