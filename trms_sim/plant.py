@@ -12,6 +12,7 @@ State order is the paper's: x = (x1, x2, x3, x4) = (q_yaw, q_pitch, q̇_yaw, q̇
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -140,6 +141,14 @@ class Mismatch:
         _pair(self.thrust_gain, "thrust_gain")
 
 
+def _as_index(adr: np.ndarray) -> slice | np.ndarray:
+    # A slice when the addresses are consecutive: slicing a view is far cheaper than fancy
+    # indexing, and this is read every physics step.
+    if len(adr) and np.array_equal(adr, np.arange(adr[0], adr[0] + len(adr))):
+        return slice(int(adr[0]), int(adr[0]) + len(adr))
+    return adr
+
+
 def _require(kind: str, names: Sequence[str], model: mujoco.MjModel, obj: mujoco.mjtObj, path):
     ids = []
     for name in names:
@@ -168,6 +177,7 @@ class Plant:
         state: true state x (copy), paper order.
         u_applied: the input applied over the last step, after clipping to the limits [N].
         true_disturbance: the lumped disturbance (d1, d2) at the last step's start [rad/s²].
+        qacc_last: MuJoCo's q̈ at the last step's start [rad/s²].
     """
 
     def __init__(
@@ -195,6 +205,7 @@ class Plant:
             raise ModelError(f"{self.path}: expected 2 hinges and 2 actuators (nq=nv=nu=2)")
         self.qpos_adr = np.array([m.jnt_qposadr[j] for j in self.joint_ids])
         self.dof_adr = np.array([m.jnt_dofadr[j] for j in self.joint_ids])
+        self._qsl, self._dsl = _as_index(self.qpos_adr), _as_index(self.dof_adr)
         self.sensor_adr = np.array([m.sensor_adr[s] for s in sensor_ids])
         if timestep_s is not None:
             if not (np.isfinite(timestep_s) and timestep_s > 0):
@@ -218,7 +229,16 @@ class Plant:
         self.ctrl_low = m.actuator_ctrlrange[self.actuator_ids, 0].copy()
         self.ctrl_high = m.actuator_ctrlrange[self.actuator_ids, 1].copy()
         self.data = mujoco.MjData(m)
-        self._AB = np.hstack([self.nominal.A[2:], self.nominal.B[2:]])
+        # Views into MjData stay valid for its life; re-creating them per step is costly.
+        d = self.data
+        self._qpos, self._qvel, self._qacc = d.qpos, d.qvel, d.qacc
+        self._ctrl, self._qfrc_applied = d.ctrl, d.qfrc_applied
+        self._sensordata = d.sensordata
+        self._act = tuple(int(a) for a in self.actuator_ids)
+        self._limits = (*map(float, self.ctrl_low), *map(float, self.ctrl_high))
+        self._x_start = np.full(4, np.nan)
+        self._u_applied = np.zeros(2)
+        self._qacc_start = np.full(2, np.nan)
         self.reset()
 
     # ---------------------------------------------------------------- setup
@@ -296,8 +316,9 @@ class Plant:
         self._dist_cache = np.zeros((0, m.nv))
         self._dist_k0 = 0
         self._k = 0
-        self.u_applied = np.zeros(2)
-        self.true_disturbance = np.full(2, np.nan)
+        self._x_start[:] = np.nan
+        self._u_applied[:] = 0.0
+        self._qacc_start[:] = np.nan
         mujoco.mj_step1(m, d)
 
     @property
@@ -336,7 +357,7 @@ class Plant:
 
     def measure(self) -> np.ndarray:
         """Return what the sensors read now: truth plus bias, noise and quantisation."""
-        y = self.data.sensordata[self.sensor_adr].copy()
+        y = self._sensordata[self.sensor_adr]
         if self._corrupt:
             if self._noise_i >= len(self._noise):
                 # Draw noise in blocks: one numpy call per 4096 steps, not per step.
@@ -378,24 +399,60 @@ class Plant:
         Raises:
             ValueError: if u is not two finite numbers.
         """
-        u = np.asarray(u, dtype=float)
-        if u.shape != (2,) or not (np.isfinite(u[0]) and np.isfinite(u[1])):
+        # Scalar Python arithmetic: at 1 kHz, numpy's per-call overhead on 2-vectors would
+        # cost more than the physics itself.
+        try:
+            if len(u) != 2:
+                raise TypeError
+            u0 = float(u[0])
+            u1 = float(u[1])
+        except (TypeError, ValueError):
+            raise ValueError(f"u must be 2 finite numbers (u1, u2) [N], got {u!r}") from None
+        if not (math.isfinite(u0) and math.isfinite(u1)):
             raise ValueError(f"u must be 2 finite numbers (u1, u2) [N], got {u!r}")
-        m, d = self.model, self.data
-        ua = np.minimum(np.maximum(u, self.ctrl_low), self.ctrl_high)
-        d.ctrl[self.actuator_ids] = ua
-        tau = self._disturbance_torque()
-        if tau is not None:
-            d.qfrc_applied[:] = tau
-        # The nominal model's (A x + B u) rows 3-4, at the state this step starts from.
-        nominal_acc = self._AB @ np.concatenate([d.qpos[self.qpos_adr], d.qvel[self.dof_adr], ua])
-        mujoco.mj_step2(m, d)
-        # qacc is the acceleration at the step's start state under ua: the true lumped
-        # disturbance of eq. (3) for that instant is all that the nominal model misses.
-        self.true_disturbance = d.qacc[self.dof_adr] - nominal_acc
-        self.u_applied = ua
+        lo0, lo1, hi0, hi1 = self._limits
+        u0 = lo0 if u0 < lo0 else hi0 if u0 > hi0 else u0
+        u1 = lo1 if u1 < lo1 else hi1 if u1 > hi1 else u1
+        a0, a1 = self._act
+        ctrl = self._ctrl
+        ctrl[a0] = u0
+        ctrl[a1] = u1
+        if self.disturbances:
+            self._qfrc_applied[:] = self._disturbance_torque()
+        # Keep the step's start state: the true lumped disturbance is evaluated there.
+        self._x_start[:2] = self._qpos[self._qsl]
+        self._x_start[2:] = self._qvel[self._dsl]
+        self._u_applied[0] = u0
+        self._u_applied[1] = u1
+        mujoco.mj_step2(self.model, self.data)
+        self._qacc_start[:] = self._qacc[self._dsl]
         self._k += 1
-        mujoco.mj_step1(m, d)
+        mujoco.mj_step1(self.model, self.data)
+
+    @property
+    def u_applied(self) -> np.ndarray:
+        """The input applied over the last step, after clipping to ``ctrlrange`` [N] (a copy)."""
+        return self._u_applied.copy()
+
+    @property
+    def qacc_last(self) -> np.ndarray:
+        """MuJoCo's q̈ at the last step's start state under the applied input [rad/s²]."""
+        return self._qacc_start.copy()
+
+    @property
+    def true_disturbance(self) -> np.ndarray:
+        """The true lumped disturbance (d1, d2) at the last step's start [rad/s²].
+
+        d = q̈ − (A x + B u)[2:], with q̈ from MuJoCo and (A, B) the nominal model: all that
+        the nominal model misses (nonlinearity, coupling, mismatch, external torques). NaN
+        before the first step.
+        """
+        return self.disturbance_from(self._qacc_start, self._x_start, self._u_applied)
+
+    def disturbance_from(self, qacc: np.ndarray, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Return q̈ − (A x + B u)[2:] for the nominal model; vectorised over leading axes."""
+        nom = self.nominal
+        return qacc - x @ nom.A[2:].T - u @ nom.B[2:].T
 
     # ---------------------------------------------------------------- linearisation
     def linearize(
