@@ -1,0 +1,577 @@
+"""The DOB-MPC of the paper's section 3.2: finite-horizon LQ tracking with a disturbance estimate.
+
+Problem (7), with r and d constant over the horizon::
+
+    min_U  ||r − C x_N||²_P + Σ_{k=0}^{N−1} ||r − C x_k||²_Q + ||u_k||²_R
+    s.t.   x_{k+1} = G x_k + H u_k + B_dd d,   x_0 = x̂,   d = d̂
+
+is unconstrained, so its first optimal input is linear: u_0* = K_r r − K_x x̂ − K_d d̂.
+:func:`dp_gains` computes (K_x, K_r, K_d) by the *corrected* backward recursion of the
+cost-to-go x'S_k x + 2 s_k'x + c_k with s_k = F_k r + E_k d (docs/dob_mpc.md derives it; the
+printed Algorithm 1 drops the affine terms F, E and has dimension typos). :func:`batch_gains`
+solves the same problem in condensed form, as an independent check.
+
+:class:`DOBMPC` owns an :class:`~controllers.eso.ESO` and applies
+u = sat(K_r r − K_x x̂ − K_d d̂); the observer is fed the saturated u. The ``offset_free``
+variant replaces (K_r, K_d) by the target-calculation law of Maeder, Borrelli, Morari (2009),
+u = u_ss − K_x (x̂ − x_ss), which has the same online form.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Annotated, Any, ClassVar, Literal, NamedTuple
+
+import numpy as np
+import scipy.linalg as sla
+from pydantic import Field
+
+from controllers.base import Controller, ControllerError, ControllerParams
+from controllers.eso import ESO
+from trms_sim.model import NominalModel
+from trms_sim.params import PAPER_WEIGHTS
+
+__all__ = [
+    "DPSolution",
+    "dp_stage_gains",
+    "dp_gains",
+    "batch_gains",
+    "batch_solve",
+    "steady_state_target",
+    "offset_free_gains",
+    "printed_algorithm1_gains",
+    "DOBMPC",
+]
+
+
+def _as2d(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    return tuple(np.atleast_2d(np.asarray(a, dtype=float)) for a in arrays)
+
+
+def _check_problem(G, H, C, B_dd, Q, R, P, N) -> None:
+    n = G.shape[0]
+    m, p, nd = H.shape[1], C.shape[0], B_dd.shape[1]
+    shapes_ok = (
+        G.shape == (n, n)
+        and H.shape == (n, m)
+        and C.shape == (p, n)
+        and B_dd.shape == (n, nd)
+        and Q.shape == (p, p)
+        and P.shape == (p, p)
+        and R.shape == (m, m)
+    )
+    if not shapes_ok:
+        raise ControllerError(
+            f"inconsistent shapes: G {G.shape}, H {H.shape}, C {C.shape}, B_dd {B_dd.shape}, "
+            f"Q {Q.shape}, R {R.shape}, P {P.shape}"
+        )
+    if int(N) != N or N < 1:
+        raise ControllerError(f"horizon N must be an integer >= 1, got {N}")
+    if np.linalg.eigvalsh(0.5 * (R + R.T)).min() <= 0:
+        raise ControllerError("R must be positive definite")
+    for name, W in (("Q", Q), ("P", P)):
+        if np.linalg.eigvalsh(0.5 * (W + W.T)).min() < -1e-12 * max(1.0, np.abs(W).max()):
+            raise ControllerError(f"{name} must be positive semidefinite")
+
+
+class DPSolution(NamedTuple):
+    """Every stage of the backward recursion of problem (7).
+
+    The cost-to-go from stage k is J_k(x) = x'S_k x + 2 s_k'x + c_k with
+    s_k = F_k r + E_k d and c_k = [r; d]' Γ_k [r; d]; the optimal input at stage k is
+    u_k* = K_r[k] r − K_x[k] x_k − K_d[k] d.
+
+    Attributes:
+        K_x: (N, m, n) state gains.
+        K_r: (N, m, p) reference gains.
+        K_d: (N, m, n_d) disturbance gains.
+        S: (N+1, n, n) quadratic cost-to-go matrices.
+        F: (N+1, n, p) coefficient of r in s_k.
+        E: (N+1, n, n_d) coefficient of d in s_k.
+        Gamma: (N+1, p+n_d, p+n_d) constant term c_k as a quadratic form in [r; d].
+    """
+
+    K_x: np.ndarray
+    K_r: np.ndarray
+    K_d: np.ndarray
+    S: np.ndarray
+    F: np.ndarray
+    E: np.ndarray
+    Gamma: np.ndarray
+
+    def cost(self, x0: np.ndarray, r: np.ndarray, d: np.ndarray, k: int = 0) -> float:
+        """Return the optimal cost-to-go J_k*(x0) for reference r and disturbance d."""
+        z = np.concatenate([np.atleast_1d(r), np.atleast_1d(d)])
+        s = self.F[k] @ np.atleast_1d(r) + self.E[k] @ np.atleast_1d(d)
+        return float(x0 @ self.S[k] @ x0 + 2.0 * s @ x0 + z @ self.Gamma[k] @ z)
+
+
+def dp_stage_gains(
+    G: np.ndarray,
+    H: np.ndarray,
+    C: np.ndarray,
+    B_dd: np.ndarray,
+    Q: np.ndarray,
+    R: np.ndarray,
+    P: np.ndarray,
+    N: int,
+) -> DPSolution:
+    """Solve problem (7) by the corrected backward recursion; return every stage's gains.
+
+    Initialisation: S_N = C'PC, F_N = −C'P, E_N = 0, Γ_N = E_r'PE_r. For k = N−1 … 0, with
+    W = R + H'S_{k+1}H:
+
+    * K_x = W⁻¹H'S_{k+1}G,  K_r = −W⁻¹H'F_{k+1},  K_d = W⁻¹H'(S_{k+1}B_dd + E_{k+1});
+    * S_k = C'QC + G'S_{k+1}(G − H K_x);
+    * F_k = −C'Q + (G − H K_x)'F_{k+1};  E_k = (G − H K_x)'(S_{k+1}B_dd + E_{k+1});
+    * Γ_k = Γ_{k+1} + E_r'QE_r + B_w'S_{k+1}B_w + T'B_w + B_w'T − Y'W⁻¹Y, with
+      T = [F_{k+1}, E_{k+1}], B_w = [0, B_dd], Y = H'(S_{k+1}B_w + T).
+
+    Args:
+        G: state matrix, n×n.
+        H: input matrix, n×m.
+        C: output matrix, p×n.
+        B_dd: disturbance matrix, n×n_d.
+        Q: output weight, p×p, ≥ 0 [1/output unit²].
+        R: input weight, m×m, > 0 [1/input unit²].
+        P: terminal output weight, p×p, ≥ 0.
+        N: horizon [steps], ≥ 1.
+    """
+    G, H, C, B_dd, Q, R, P = _as2d(G, H, C, B_dd, Q, R, P)
+    _check_problem(G, H, C, B_dd, Q, R, P, N)
+    N = int(N)
+    n, m, p, nd = G.shape[0], H.shape[1], C.shape[0], B_dd.shape[1]
+    K_x = np.empty((N, m, n))
+    K_r = np.empty((N, m, p))
+    K_d = np.empty((N, m, nd))
+    S = np.empty((N + 1, n, n))
+    F = np.empty((N + 1, n, p))
+    E = np.empty((N + 1, n, nd))
+    Gam = np.empty((N + 1, p + nd, p + nd))
+    Er = np.hstack([np.eye(p), np.zeros((p, nd))])
+    Bw = np.hstack([np.zeros((n, p)), B_dd])
+    CQC = C.T @ Q @ C
+    ErQEr = Er.T @ Q @ Er
+    S[N] = C.T @ P @ C
+    F[N] = -C.T @ P
+    E[N] = 0.0
+    Gam[N] = Er.T @ P @ Er
+    for k in range(N - 1, -1, -1):
+        Sn, Fn, En = S[k + 1], F[k + 1], E[k + 1]
+        HS = H.T @ Sn
+        W = R + HS @ H
+        Wc = sla.cho_factor(0.5 * (W + W.T))
+        SBd_E = Sn @ B_dd + En
+        K_x[k] = sla.cho_solve(Wc, HS @ G)
+        K_r[k] = -sla.cho_solve(Wc, H.T @ Fn)
+        K_d[k] = sla.cho_solve(Wc, H.T @ SBd_E)
+        Acl = G - H @ K_x[k]
+        Sk = CQC + G.T @ Sn @ Acl
+        S[k] = 0.5 * (Sk + Sk.T)  # symmetric in exact arithmetic; keep it so
+        F[k] = -C.T @ Q + Acl.T @ Fn
+        E[k] = Acl.T @ SBd_E
+        T = np.hstack([Fn, En])
+        Y = H.T @ (Sn @ Bw + T)
+        Gk = Gam[k + 1] + ErQEr + Bw.T @ Sn @ Bw + T.T @ Bw + Bw.T @ T - Y.T @ sla.cho_solve(Wc, Y)
+        Gam[k] = 0.5 * (Gk + Gk.T)
+    return DPSolution(K_x, K_r, K_d, S, F, E, Gam)
+
+
+def dp_gains(
+    G: np.ndarray,
+    H: np.ndarray,
+    C: np.ndarray,
+    B_dd: np.ndarray,
+    Q: np.ndarray,
+    R: np.ndarray,
+    P: np.ndarray,
+    N: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the first-stage gains (K_x, K_r, K_d) of problem (7): Algorithm 1, corrected.
+
+    u_0* = K_r r − K_x x_0 − K_d d̂, with K_x m×n, K_r m×p, K_d m×n_d. Arguments as in
+    :func:`dp_stage_gains`: G n×n, H n×m, C p×n, B_dd n×n_d, Q, P p×p ≥ 0, R m×m > 0,
+    N ≥ 1 [steps].
+    """
+    sol = dp_stage_gains(G, H, C, B_dd, Q, R, P, N)
+    return sol.K_x[0].copy(), sol.K_r[0].copy(), sol.K_d[0].copy()
+
+
+def _condensed(G, H, C, B_dd, Q, R, P, N):
+    """Prediction matrices of the outputs y_0 … y_N and the condensed Hessian."""
+    n, m, p, nd = G.shape[0], H.shape[1], C.shape[0], B_dd.shape[1]
+    Ox = np.zeros(((N + 1) * p, n))
+    Ou = np.zeros(((N + 1) * p, N * m))
+    Od = np.zeros(((N + 1) * p, nd))
+    Gk = np.eye(n)  # G^k
+    sumd = np.zeros((n, nd))  # Σ_{i<k} G^i B_dd
+    GiH = [H]  # G^i H, i = 0 … N−1
+    for _ in range(1, N):
+        GiH.append(G @ GiH[-1])
+    for k in range(N + 1):
+        Ox[k * p : (k + 1) * p] = C @ Gk
+        Od[k * p : (k + 1) * p] = C @ sumd
+        for j in range(k):
+            Ou[k * p : (k + 1) * p, j * m : (j + 1) * m] = C @ GiH[k - 1 - j]
+        sumd = G @ sumd + B_dd
+        Gk = G @ Gk
+    Qbar = sla.block_diag(*([Q] * N + [P]))
+    Rbar = sla.block_diag(*([R] * N))
+    Ir = np.tile(np.eye(p), (N + 1, 1))
+    Hess = Ou.T @ Qbar @ Ou + Rbar
+    return Ox, Ou, Od, Qbar, Rbar, Ir, Hess
+
+
+def batch_gains(
+    G: np.ndarray,
+    H: np.ndarray,
+    C: np.ndarray,
+    B_dd: np.ndarray,
+    Q: np.ndarray,
+    R: np.ndarray,
+    P: np.ndarray,
+    N: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return (K_x, K_r, K_d) of problem (7) from its condensed (batch) least-squares form.
+
+    The outputs over the horizon are Y = O_x x_0 + O_u U + O_d d; the optimum is
+    U* = (O_u'Q̄O_u + R̄)⁻¹ O_u'Q̄ (1⊗r − O_x x_0 − O_d d), whose first m rows give the gains.
+    Independent of the recursion (used as the truth in tests). Cost O((N m)³): keep N modest.
+    Arguments as in :func:`dp_stage_gains`.
+    """
+    G, H, C, B_dd, Q, R, P = _as2d(G, H, C, B_dd, Q, R, P)
+    _check_problem(G, H, C, B_dd, Q, R, P, N)
+    N, m = int(N), H.shape[1]
+    Ox, Ou, Od, Qbar, _, Ir, Hess = _condensed(G, H, C, B_dd, Q, R, P, N)
+    rhs = Ou.T @ Qbar @ np.hstack([Ox, Ir, Od])
+    sol = sla.solve(0.5 * (Hess + Hess.T), rhs, assume_a="pos")[:m]
+    n, p = G.shape[0], C.shape[0]
+    # u_0 = solx (−x_0) + solr r + sold (−d): the columns are K_x, K_r, K_d directly.
+    return sol[:, :n].copy(), sol[:, n : n + p].copy(), sol[:, n + p :].copy()
+
+
+def batch_solve(
+    G: np.ndarray,
+    H: np.ndarray,
+    C: np.ndarray,
+    B_dd: np.ndarray,
+    Q: np.ndarray,
+    R: np.ndarray,
+    P: np.ndarray,
+    N: int,
+    x0: np.ndarray,
+    r: np.ndarray,
+    d: np.ndarray,
+) -> tuple[np.ndarray, float]:
+    """Solve problem (7) for one (x0, r, d) in condensed form: return (U* (N×m), optimal cost).
+
+    Arguments as in :func:`dp_stage_gains`; x0 the initial state, r the reference, d the
+    (constant) disturbance, each in the model's units.
+    """
+    G, H, C, B_dd, Q, R, P = _as2d(G, H, C, B_dd, Q, R, P)
+    _check_problem(G, H, C, B_dd, Q, R, P, N)
+    N, m = int(N), H.shape[1]
+    Ox, Ou, Od, Qbar, Rbar, Ir, Hess = _condensed(G, H, C, B_dd, Q, R, P, N)
+    free = Ir @ np.atleast_1d(r) - Ox @ np.atleast_1d(x0) - Od @ np.atleast_1d(d)
+    U = sla.solve(0.5 * (Hess + Hess.T), Ou.T @ Qbar @ free, assume_a="pos")
+    e = free - Ou @ U
+    return U.reshape(N, m), float(e @ Qbar @ e + U @ Rbar @ U)
+
+
+def steady_state_target(
+    G: np.ndarray, H: np.ndarray, C: np.ndarray, B_dd: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Return (X_d, X_r, U_d, U_r) with x_ss = X_d d + X_r r and u_ss = U_d d + U_r r.
+
+    The target calculation of Maeder, Borrelli, Morari (2009):
+    [[G − I, H], [C, 0]] [x_ss; u_ss] = [−B_dd d; r].
+
+    Args:
+        G: state matrix, n×n.
+        H: input matrix, n×m.
+        C: output matrix, p×n.
+        B_dd: disturbance matrix, n×n_d.
+
+    Raises:
+        ControllerError: if the target matrix is not square and invertible (needs m = p and
+            no transmission zero at z = 1).
+    """
+    G, H, C, B_dd = _as2d(G, H, C, B_dd)
+    n, m, p, nd = G.shape[0], H.shape[1], C.shape[0], B_dd.shape[1]
+    T = np.block([[G - np.eye(n), H], [C, np.zeros((p, m))]])
+    if m != p or np.linalg.matrix_rank(T) < n + m:
+        raise ControllerError(
+            "offset-free target: [[G-I, H], [C, 0]] must be square and invertible "
+            f"(m = {m}, p = {p}, rank {np.linalg.matrix_rank(T)} of {n + m})"
+        )
+    rhs = np.block([[-B_dd, np.zeros((n, p))], [np.zeros((p, nd)), np.eye(p)]])
+    sol = np.linalg.solve(T, rhs)
+    return sol[:n, :nd], sol[:n, nd:], sol[n:, :nd], sol[n:, nd:]
+
+
+def offset_free_gains(
+    G: np.ndarray,
+    H: np.ndarray,
+    C: np.ndarray,
+    B_dd: np.ndarray,
+    Q: np.ndarray,
+    R: np.ndarray,
+    P: np.ndarray,
+    N: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return (K_x, K_r, K_d) of the offset-free law u = u_ss − K_x (x̂ − x_ss).
+
+    K_x is the first-stage gain of the same DP applied to the deviations δx = x − x_ss,
+    δu = u − u_ss (where the affine terms vanish): cost Σ ||C δx_k||²_Q + ||δu_k||²_R +
+    ||C δx_N||²_P. Substituting the target of :func:`steady_state_target` gives the same
+    online form as the paper's law, u = K_r r − K_x x̂ − K_d d̂, with
+    K_r = U_r + K_x X_r and K_d = −(U_d + K_x X_d). Arguments as in :func:`dp_stage_gains`.
+    """
+    K_x, _, _ = dp_gains(G, H, C, B_dd, Q, R, P, N)
+    X_d, X_r, U_d, U_r = steady_state_target(G, H, C, B_dd)
+    return K_x, U_r + K_x @ X_r, -(U_d + K_x @ X_d)
+
+
+def printed_algorithm1_gains(
+    G: np.ndarray,
+    H: np.ndarray,
+    C: np.ndarray,
+    B_dd: np.ndarray,
+    Q: np.ndarray,
+    R: np.ndarray,
+    P: np.ndarray,
+    N: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the first-stage gains of the paper's Algorithm 1 *as printed* (for comparison only).
+
+    The printed formulas do not type-check (S_k is n×n but appears as H'C'S C H); the nearest
+    reading that does is used: W = R + H'S_{k+1}H, K_x = W⁻¹H'S_{k+1}G,
+    K_r = W⁻¹H'S_{k+1}C', K_d = W⁻¹H'S_{k+1}B_dd, with S from eq. (10). It equals the
+    correct gains at k = N − 1 only; it drops the affine terms F, E that r and d̂ carry
+    backward. Do not use it to control anything. Arguments as in :func:`dp_stage_gains`.
+    """
+    G, H, C, B_dd, Q, R, P = _as2d(G, H, C, B_dd, Q, R, P)
+    _check_problem(G, H, C, B_dd, Q, R, P, N)
+    S = C.T @ P @ C
+    Kx = Kr = Kd = None
+    for _ in range(int(N)):
+        W = R + H.T @ S @ H
+        Kx = np.linalg.solve(W, H.T @ S @ G)
+        Kr = np.linalg.solve(W, H.T @ S @ C.T)
+        Kd = np.linalg.solve(W, H.T @ S @ B_dd)
+        S = C.T @ Q @ C + G.T @ S @ (G - H @ Kx)
+        S = 0.5 * (S + S.T)
+    return Kx, Kr, Kd
+
+
+# ---------------------------------------------------------------------------- controller
+
+_Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+_NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+_minimum, _maximum = np.minimum, np.maximum  # bound once: saves a lookup per step
+
+_TELEMETRY_KEYS = (
+    "x_hat/x1",
+    "x_hat/x2",
+    "x_hat/x3",
+    "x_hat/x4",
+    "d_hat/d1",
+    "d_hat/d2",
+    "u_unsat/u1",
+    "u_unsat/u2",
+    "saturated",
+    "observer/innovation_1",
+    "observer/innovation_2",
+)
+
+
+class DOBMPC(Controller):
+    """The paper's DOB-MPC: ESO + unconstrained finite-horizon LQ law, then saturation.
+
+    Per step (all gains precomputed): one 2×12 product for the law and one 16×12 product for
+    the observer, both on the observer's preallocated stacked buffer [ẑ | u | y | r]::
+
+        u_unsat = K_r r − K_x x̂ − K_d d̂ = K [x̂; d̂; r],   u = clip(u_unsat, u_min, u_max)
+
+    then the ESO is updated with y = (x1, x2) and the *saturated* u (what the rotors got).
+
+    Timing, ``observer_form="predictor"`` (the paper's): at instant k the law uses
+    x̂_{k|k−1}, d̂_{k|k−1} (from y_0 … y_{k−1}); after it, ``ESO.update(y_k, u_k)``.
+    ``"current"``: ``ESO.correct(y_k)`` first, the law uses x̂_{k|k}, then
+    ``ESO.predict(u_k)``.
+
+    Attributes:
+        observer: the :class:`~controllers.eso.ESO`.
+        K_x, K_r, K_d: the law's gains (paper or offset-free variant).
+        gain_matrix: K = [−K_x, −K_d, K_r], m×(n + n_d + p).
+    """
+
+    key: ClassVar[str] = "dob_mpc"
+
+    class Params(ControllerParams):
+        """DOB-MPC parameters; defaults are the paper's Table 1 where the paper gives one."""
+
+        horizon_steps: int = Field(
+            PAPER_WEIGHTS.N, ge=1, description="prediction horizon N [steps of Ts]"
+        )
+        q_weights: tuple[_NonNeg, _NonNeg] = Field(
+            PAPER_WEIGHTS.Q, description="output weights Q = diag on (r - x1, r - x2) [1/rad²]"
+        )
+        r_weights: tuple[_Pos, _Pos] = Field(
+            PAPER_WEIGHTS.R, description="input weights R = diag on (u1, u2) [1/N²]"
+        )
+        p_weights: tuple[_NonNeg, _NonNeg] = Field(
+            PAPER_WEIGHTS.P, description="terminal output weights P = diag on (x1, x2) [1/rad²]"
+        )
+        variant: Literal["paper", "offset_free"] = Field(
+            "paper",
+            description=(
+                "'paper': cost on absolute u, eq. (7) (steady-state offset under a constant "
+                "disturbance); 'offset_free': target calculation, cost on u - u_ss (no unit)"
+            ),
+        )
+        observer: Literal["bandwidth", "kalman"] = Field(
+            "bandwidth",
+            description="ESO gain design: all poles at exp(-w_o Ts), or steady-state Kalman "
+            "(no unit)",
+        )
+        observer_bandwidth_rad_s: _Pos = Field(
+            40.0,
+            description="ESO bandwidth w_o: every observer pole at exp(-w_o Ts) [rad/s]; our "
+            "choice, the paper gives none (docs/dob_mpc.md)",
+        )
+        observer_form: Literal["predictor", "current"] = Field(
+            "predictor",
+            description="'predictor': the law at k uses x̂_{k|k-1} (paper); 'current': "
+            "x̂_{k|k}, corrected with y_k first (no unit)",
+        )
+        kalman_state_noise_std: tuple[_NonNeg, _NonNeg, _NonNeg, _NonNeg] = Field(
+            (0.0, 0.0, 0.0, 0.0),
+            description="Kalman per-sample process noise std on (x1, x2, x3, x4) "
+            "[rad, rad, rad/s, rad/s]",
+        )
+        kalman_disturbance_noise_std: tuple[_NonNeg, _NonNeg] = Field(
+            (0.05, 0.05),
+            description="Kalman per-sample random-walk increment std of (d1, d2) [rad/s²]",
+        )
+        kalman_measurement_noise_std: tuple[_Pos, _Pos] = Field(
+            (1e-4, 1e-4), description="Kalman angle measurement noise std (x1, x2) [rad]"
+        )
+
+    def __init__(
+        self, nominal: NominalModel, params: ControllerParams | Mapping[str, Any] | None = None
+    ) -> None:
+        super().__init__(nominal, params)
+        pr = self.params
+        nom = nominal
+        Q, R, P = (
+            np.diag(np.asarray(w, dtype=float)) for w in (pr.q_weights, pr.r_weights, pr.p_weights)
+        )
+        args = (nom.G, nom.H, nom.C, nom.B_dd, Q, R, P, pr.horizon_steps)
+        if pr.variant == "paper":
+            self.K_x, self.K_r, self.K_d = dp_gains(*args)
+        else:
+            self.K_x, self.K_r, self.K_d = offset_free_gains(*args)
+        self.observer = ESO.from_nominal(
+            nom,
+            design=pr.observer,
+            bandwidth_rad_s=pr.observer_bandwidth_rad_s,
+            state_noise_std=pr.kalman_state_noise_std,
+            disturbance_noise_std=pr.kalman_disturbance_noise_std,
+            measurement_noise_std=pr.kalman_measurement_noise_std,
+            form=pr.observer_form,
+            n_aux=nom.p,  # the reference r rides in the observer's stacked buffer
+        )
+        obs = self.observer
+        self.n, self.m, self.p = nom.n, nom.m, nom.p
+        self._nz = self.n + obs.nd
+        self.gain_matrix = np.ascontiguousarray(np.hstack([-self.K_x, -self.K_d, self.K_r]))
+        # Fold the law onto the observer's buffer w = [ẑ_{k|k-1} | u | y | r]:
+        # u_unsat = [−K_x, −K_d] E w + K_r r, with E the prior (predictor form) or posterior
+        # (current form) map. One 2×12 product per step, no copies of the estimate.
+        law = self.gain_matrix[:, : self._nz] @ obs.estimate_map
+        law[:, obs.slice_aux] += self.K_r
+        self.law_matrix = np.ascontiguousarray(law)
+        self._law_dot = self.law_matrix.dot
+        self._w = obs.buffer
+        self._slice_z, self._slice_u = obs.slice_z, obs.slice_u
+        self._slice_y, self._slice_r = obs.slice_y, obs.slice_aux
+        self._z_next, self._obs_out = obs.z_next, obs.fused_output
+        self._fused_dot = obs.fused_matrix.dot
+        self._u_min = np.asarray(nom.u_min, dtype=float).copy()
+        self._u_max = np.asarray(nom.u_max, dtype=float).copy()
+        self._u_unsat = np.zeros(self.m)
+        self._u = np.zeros(self.m)
+        self._telemetry: dict[str, float] = dict.fromkeys(_TELEMETRY_KEYS, 0.0)
+        self.reset()
+
+    def reset(self, y0: np.ndarray | None = None) -> None:
+        """Start again: x̂ = (y0_1, y0_2, 0, 0) from the angles of ``y0`` [rad], else x̂ = 0; d̂ = 0.
+
+        Args:
+            y0: the first measurement (labels x1, x2, x3, x4, F1, F2); only the angles are used,
+                as the DOB-MPC measures angles only.
+        """
+        x0 = np.zeros(self.n)
+        if y0 is not None:
+            y0 = np.asarray(y0, dtype=float)
+            x0 = np.linalg.lstsq(self.nominal.C, y0[: self.p], rcond=None)[0]
+        self.observer.reset(x0, np.zeros(self.observer.nd))
+        self._u_unsat[:] = 0.0
+        self._u = np.zeros(self.m)
+        self._fill_telemetry()
+
+    def step(self, t: float, y: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """Return u = sat(K_r r − K_x x̂ − K_d d̂) [N] for measurement y and reference r [rad].
+
+        Args:
+            t: time [s] (unused: the law is time-invariant).
+            y: measurement; its first two entries are the angles (x1, x2) [rad].
+            r: reference (x1, x2) [rad].
+        """
+        # ESO.load(y) and ESO.finish(u) inlined: method calls cost ~0.4 µs each here.
+        w = self._w
+        w[self._slice_z] = self._z_next  # prior ẑ_{k|k-1} into the stacked buffer
+        w[self._slice_y] = y[: self.p]  # the angles y_k
+        w[self._slice_r] = r
+        uu = self._u_unsat
+        self._law_dot(w, out=uu)
+        u = _minimum(uu, self._u_max)  # a fresh array: the caller may keep it
+        _maximum(u, self._u_min, out=u)
+        w[self._slice_u] = u  # the observer gets the saturated input the rotors got
+        self._fused_dot(w, out=self._obs_out)
+        self._u = u
+        return u
+
+    def used_estimate(self) -> np.ndarray:
+        """Return [x̂; d̂] the law used at the last step (prior or posterior by form), a copy."""
+        if self.observer.form == "current":
+            return self.observer.z_post.copy()
+        return self.observer.z_prior.copy()
+
+    def _fill_telemetry(self) -> None:
+        obs = self.observer
+        v = obs.z_post if obs.form == "current" else obs.z_prior
+        tel, u_un, inn = self._telemetry, self._u_unsat, obs.innovation
+        tel["x_hat/x1"] = float(v[0])
+        tel["x_hat/x2"] = float(v[1])
+        tel["x_hat/x3"] = float(v[2])
+        tel["x_hat/x4"] = float(v[3])
+        tel["d_hat/d1"] = float(v[4])
+        tel["d_hat/d2"] = float(v[5])
+        tel["u_unsat/u1"] = float(u_un[0])
+        tel["u_unsat/u2"] = float(u_un[1])
+        tel["saturated"] = float(u_un[0] != self._u[0] or u_un[1] != self._u[1])
+        tel["observer/innovation_1"] = float(inn[0])
+        tel["observer/innovation_2"] = float(inn[1])
+
+    def telemetry(self) -> Mapping[str, float]:
+        """Return the last step's signals (the same dict each call, refreshed in place).
+
+        Keys: ``x_hat/x1..x4`` [rad, rad/s] and ``d_hat/d1, d2`` [rad/s²] — the estimate the
+        law used at this step; ``u_unsat/u1, u2`` [N] before saturation; ``saturated`` (1 if
+        any input was clipped, else 0); ``observer/innovation_1, _2`` = y − C x̂_{k|k−1} [rad].
+        """
+        self._fill_telemetry()
+        return self._telemetry
