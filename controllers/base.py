@@ -124,7 +124,12 @@ def registry() -> dict[str, type[Controller]]:
     """Return every controller registered under :data:`ENTRY_POINT_GROUP`, by key."""
     found: dict[str, type[Controller]] = {}
     for ep in entry_points(group=ENTRY_POINT_GROUP):
-        cls = ep.load()
+        try:
+            cls = ep.load()
+        except Exception as exc:  # a broken plugin must say which one it is
+            raise ControllerError(
+                f"controller entry point {ep.name!r} ({ep.value}) failed to load: {exc}"
+            ) from exc
         if not (isinstance(cls, type) and issubclass(cls, Controller)):
             raise ControllerError(f"entry point {ep.name!r} ({ep.value}) is not a Controller")
         found[ep.name] = cls

@@ -1,0 +1,172 @@
+"""The closed-loop runner: timing, zero-order hold, divergence, and third-party controllers."""
+
+from __future__ import annotations
+
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controllers import base
+from controllers.base import Controller
+from trms_sim.loop import DivergenceLimits, run_closed_loop
+from trms_sim.model import nominal_model
+from trms_sim.plant import Plant
+from trms_sim.trajectory import Trajectory
+
+EXAMPLE = Path(__file__).resolve().parent.parent / "docs" / "examples" / "pd_controller"
+
+
+class Recorded(Controller):
+    """Returns a fixed schedule of inputs and remembers what it was shown."""
+
+    def __init__(self, nominal, u_of_t, params=None):
+        super().__init__(nominal, params)
+        self.u_of_t = u_of_t
+        self.seen: list[tuple[float, np.ndarray, np.ndarray]] = []
+
+    def reset(self, y0=None):
+        self.seen.clear()
+        self.tel = {"calls": 0.0}
+
+    def step(self, t, y, r):
+        self.seen.append((t, y.copy(), r.copy()))
+        self.tel["calls"] += 1
+        return self.u_of_t(t)
+
+    def telemetry(self):
+        return self.tel
+
+
+def zero_refs(t):
+    return np.zeros((len(t), 2))
+
+
+def test_the_controller_sees_the_state_at_its_instant_and_its_input_is_held():
+    plant = Plant()
+    ctrl = Recorded(plant.nominal, lambda t: np.array([np.sin(t * 50), -2.0 - t]))
+    traj = run_closed_loop(
+        plant, ctrl, zero_refs, 0.05, control_period_steps=5, x0=[0.1, 0.2, 0, 0]
+    )
+    assert traj.status == "ok" and traj.n == 50 and len(traj.ctrl_index) == 10
+    for j, (t, y, _) in enumerate(ctrl.seen):
+        k = traj.ctrl_index[j]
+        assert t == pytest.approx(traj.t[k], abs=1e-15)
+        assert np.array_equal(y[:4], traj.x[k])
+    # Zero-order hold: the command changes only at control instants.
+    changes = np.flatnonzero(np.any(np.diff(traj.u_cmd, axis=0) != 0, axis=1)) + 1
+    assert set(changes) <= set(traj.ctrl_index)
+    assert np.array_equal(traj.telemetry["calls"], np.arange(1, 11, dtype=float))
+
+
+def test_the_loop_reproduces_the_plant_stepped_by_hand():
+    u_of_t = lambda t: np.array([3 * np.cos(7 * t), -2.5 + np.sin(3 * t)])  # noqa: E731
+    plant = Plant()
+    traj = run_closed_loop(plant, Recorded(plant.nominal, u_of_t), zero_refs, 0.2)
+    ref = Plant()
+    ref.reset()
+    for k in range(traj.n):
+        assert np.array_equal(ref.state, traj.x[k])
+        ref.step(u_of_t(traj.t[k]))
+        assert np.allclose(ref.true_disturbance, traj.d_true[k], rtol=1e-12, atol=1e-12)
+
+
+def test_a_runaway_stops_the_run_and_keeps_what_came_before():
+    plant = Plant()
+    # Full negative u2 lifts the beam until it passes the vertical.
+    ctrl = Recorded(plant.nominal, lambda t: np.array([0.0, -15.0]))
+    traj = run_closed_loop(plant, ctrl, zero_refs, 5.0)
+    assert traj.status == "diverged"
+    assert "runaway, |x2|" in traj.failure and "exceeds 1.57" in traj.failure
+    assert 0 < traj.n < 5000
+    assert np.all(np.abs(traj.x[:, 1]) <= np.pi / 2)
+    assert np.all(np.isfinite(traj.d_true)) and np.all(np.isfinite(traj.u_applied))
+
+
+def test_a_controller_that_raises_or_returns_nan_ends_the_run_with_a_named_cause():
+    plant = Plant()
+
+    def bad(t):
+        if t > 0.01:
+            raise RuntimeError("solver exploded")
+        return np.zeros(2)
+
+    traj = run_closed_loop(plant, Recorded(plant.nominal, bad), zero_refs, 1.0)
+    assert traj.status == "diverged" and "RuntimeError: solver exploded" in traj.failure
+    assert traj.n == 11
+    traj = run_closed_loop(
+        plant, Recorded(plant.nominal, lambda t: np.array([np.nan, 0])), zero_refs, 1.0
+    )
+    assert traj.status == "diverged" and "invalid input" in traj.failure and traj.n == 0
+
+
+def test_custom_divergence_limits_apply():
+    plant = Plant()
+    ctrl = Recorded(plant.nominal, lambda t: np.array([-15.0, -2.5]))
+    traj = run_closed_loop(plant, ctrl, zero_refs, 3.0, limits=DivergenceLimits(max_abs_x1_rad=0.1))
+    assert traj.status == "diverged" and "|x1|" in traj.failure
+
+
+def test_a_bad_control_period_or_duration_is_rejected():
+    plant = Plant()
+    ctrl = Recorded(plant.nominal, lambda t: np.zeros(2))
+    with pytest.raises(ValueError, match="control_period_steps"):
+        run_closed_loop(plant, ctrl, zero_refs, 1.0, control_period_steps=0)
+    with pytest.raises(ValueError, match="shorter than one physics step"):
+        run_closed_loop(plant, ctrl, zero_refs, 1e-5)
+
+
+def test_a_trajectory_round_trips_through_its_npz_sidecar(tmp_path):
+    plant = Plant()
+    traj = run_closed_loop(
+        plant,
+        Recorded(plant.nominal, lambda t: np.array([1.0, -3.0])),
+        zero_refs,
+        0.1,
+        meta={"experiment": "x", "seed": 3},
+    )
+    back = Trajectory.load(traj.save(tmp_path / "t.npz"))
+    for f in Trajectory.PHYSICS_FIELDS + Trajectory.CONTROL_FIELDS:
+        assert np.array_equal(getattr(back, f), getattr(traj, f), equal_nan=True)
+    assert back.telemetry.keys() == traj.telemetry.keys()
+    assert back.meta == traj.meta and back.status == traj.status and back.dt == traj.dt
+
+
+@pytest.fixture()
+def installed_example(tmp_path, monkeypatch):
+    """Install the docs' example package the way pip would expose it: a dist-info folder."""
+    meta = tomllib.loads((EXAMPLE / "pyproject.toml").read_text())
+    eps = meta["project"]["entry-points"]["trms_sim.controllers"]
+    site = tmp_path / "site"
+    info = site / "trms_pd_controller-0.1.0.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text(
+        "Metadata-Version: 2.1\nName: trms-pd-controller\nVersion: 0.1.0\n"
+    )
+    (info / "entry_points.txt").write_text(
+        "[trms_sim.controllers]\n" + "".join(f"{k} = {v}\n" for k, v in eps.items())
+    )
+    (site / "pd_controller.py").write_text((EXAMPLE / "pd_controller.py").read_text())
+    monkeypatch.syspath_prepend(str(site))
+    base.registry.cache_clear()
+    yield
+    base.registry.cache_clear()
+    sys.modules.pop("pd_controller", None)
+
+
+def test_a_third_party_controller_registers_through_its_entry_point_like_a_builtin(
+    installed_example,
+):
+    reg = base.registry()
+    assert "pd" in reg and reg["pd"].__module__ == "pd_controller"
+    plant = Plant()
+    ctrl = base.make("pd", nominal_model(), {"natural_frequency_rad_s": 5.0})
+    r = np.array([0.3, 0.2])
+    traj = run_closed_loop(plant, ctrl, lambda t: np.tile(r, (len(t), 1)), 4.0)
+    assert traj.status == "ok"
+    # The example is a real controller: it settles on the reference.
+    assert np.allclose(traj.x[-1, :2], r, atol=0.01)
+    with pytest.raises(base.ControllerError, match="valid parameters: natural_frequency"):
+        base.make("pd", nominal_model(), {"wn": 5.0})
