@@ -262,5 +262,9 @@ def list_() -> None:
     console.print(table)
 
 
+# ---- commands defined in their own modules (report, sweeps) are registered here ----
+# (end of registered commands)
+
+
 if __name__ == "__main__":  # pragma: no cover
     app()
