@@ -107,7 +107,11 @@ def test_an_unknown_key_names_the_file_the_key_and_what_is_allowed(patch, key, a
             "greater than or equal to 0",
         ),
         (
-            {"disturbances": [{"type": "step", "joint": "roll", "parameters": {}}]},
+            {
+                "disturbances": [
+                    {"type": "step", "joint": "roll", "parameters": {"amplitude_Nm": 0.1}}
+                ]
+            },
             "disturbances[0].joint",
             "yaw",
         ),
@@ -239,3 +243,18 @@ def test_the_measurement_and_gust_seeds_derive_from_the_run_seed():
         taus.append((ys, plant.disturbances[0].signal.sample(np.arange(5) * 0.01).tolist()))
     assert taus[0] == taus[1]
     assert taus[0][0] != taus[2][0] and taus[0][1] != taus[2][1]
+
+
+def test_every_config_key_is_documented_and_the_docs_block_is_current():
+    from trms_sim.config import Experiment, _model_in, schema_markdown
+
+    def walk(model):
+        for name, fld in model.model_fields.items():
+            assert fld.description, f"{model.__name__}.{name} has no description"
+            sub = _model_in(fld.annotation)
+            if sub is not None and "parameters" not in sub.__name__:
+                walk(sub)
+
+    walk(Experiment)
+    docs = (EXPERIMENTS.parent / "docs" / "experiments.md").read_text()
+    assert schema_markdown() in docs, "run `python -m trms_sim.config` to regenerate"

@@ -29,6 +29,7 @@ __all__ = [
     "REFERENCE_TYPES",
     "DISTURBANCE_TYPES",
     "build_signal",
+    "schema_markdown",
 ]
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -148,8 +149,8 @@ def _signal_component_models(unit: str, types: Sequence[str], extra: Mapping[str
             create_model(
                 f"{typ}_{unit}",
                 __base__=_Strict,
-                type=(Literal[typ], ...),
-                parameters=(params, Field(default_factory=params)),
+                type=(Literal[typ], Field(..., description="the signal type")),
+                parameters=(params, Field(default_factory=params, description="its parameters")),
                 **extra,
             )
         )
@@ -158,7 +159,9 @@ def _signal_component_models(unit: str, types: Sequence[str], extra: Mapping[str
 
 _ReferenceModels = _signal_component_models("rad", REFERENCE_TYPES, {})
 _DisturbanceModels = _signal_component_models(
-    "Nm", DISTURBANCE_TYPES, {"joint": (Literal["yaw", "pitch"], ...)}
+    "Nm",
+    DISTURBANCE_TYPES,
+    {"joint": (Literal["yaw", "pitch"], Field(..., description="the MJCF hinge it acts on"))},
 )
 ReferenceComponent = Annotated[
     _ReferenceModels[0]
@@ -193,7 +196,12 @@ def build_signal(component: BaseModel, unit: str, base_dir: Path, seed: int = 0)
         base_dir: folder that relative table files are resolved against.
         seed: run seed, used by random signals that give none.
     """
-    p = {k.replace(f"_{unit}", ""): v for k, v in component.parameters.model_dump().items()}
+
+    # Only the spec's "{u}" keys carry the unit; phase_rad, for one, keeps its name.
+    plain = {
+        name.format(u=unit): name.replace("_{u}", "") for name, *_ in _SIGNAL_SPECS[component.type]
+    }
+    p = {plain[k]: v for k, v in component.parameters.model_dump().items()}
     typ = component.type
     if typ == "constant":
         return sig.Constant(p["value"])
@@ -243,12 +251,12 @@ class MeasurementConfig(_Strict):
     seed: Annotated[int, Field(ge=0)] | None = Field(
         None, description="noise seed; derived from run.seed if none"
     )
-    x1: SensorConfig | None = None
-    x2: SensorConfig | None = None
-    x3: SensorConfig | None = None
-    x4: SensorConfig | None = None
-    F1: SensorConfig | None = None
-    F2: SensorConfig | None = None
+    x1: SensorConfig | None = Field(None, description="the x1 angle sensor [rad]")
+    x2: SensorConfig | None = Field(None, description="the x2 angle sensor [rad]")
+    x3: SensorConfig | None = Field(None, description="the x3 rate sensor [rad/s]")
+    x4: SensorConfig | None = Field(None, description="the x4 rate sensor [rad/s]")
+    F1: SensorConfig | None = Field(None, description="the rotor-1 thrust sensor [N]")
+    F2: SensorConfig | None = Field(None, description="the rotor-2 thrust sensor [N]")
 
 
 Factor = Pos | tuple[Pos, Pos]
@@ -270,8 +278,12 @@ class PlantConfig(_Strict):
     timestep_s: Pos = Field(0.001, description="physics timestep")
     initial_angles_rad: tuple[Finite, Finite] = Field((0.0, 0.0), description="(x1, x2) at t=0")
     initial_rates_rad_s: tuple[Finite, Finite] = Field((0.0, 0.0), description="(x3, x4) at t=0")
-    measurement: MeasurementConfig = Field(default_factory=MeasurementConfig)
-    mismatch: MismatchConfig = Field(default_factory=MismatchConfig)
+    measurement: MeasurementConfig = Field(
+        default_factory=MeasurementConfig, description="sensor noise, bias, quantisation"
+    )
+    mismatch: MismatchConfig = Field(
+        default_factory=MismatchConfig, description="plant-only scale factors"
+    )
 
 
 # ---------------------------------------------------------------------------- the rest
@@ -280,7 +292,9 @@ class ControllerConfig(_Strict):
 
     type: str = Field(..., description="registry key, e.g. impc or dob_mpc")
     label: str | None = Field(None, description="name of its outputs; the key by default")
-    parameters: dict[str, Any] = Field(default_factory=dict)
+    parameters: dict[str, Any] = Field(
+        default_factory=dict, description="the controller's parameters (see `trms list`)"
+    )
 
     @property
     def name(self) -> str:
@@ -291,8 +305,8 @@ class ControllerConfig(_Strict):
 class References(_Strict):
     """One reference per output, in rad."""
 
-    x1: ReferenceComponent | None = None
-    x2: ReferenceComponent | None = None
+    x1: ReferenceComponent | None = Field(None, description="reference r1 for x1 [rad]")
+    x2: ReferenceComponent | None = Field(None, description="reference r2 for x2 [rad]")
 
 
 class RunConfig(_Strict):
@@ -322,13 +336,19 @@ class Experiment(_Strict):
     """A validated experiment config."""
 
     name: str | None = Field(None, description="experiment name; the file stem by default")
-    description: str = ""
-    run: RunConfig
-    plant: PlantConfig = Field(default_factory=PlantConfig)
-    references: References = Field(default_factory=References)
-    disturbances: list[DisturbanceComponent] = Field(default_factory=list)
-    controllers: list[ControllerConfig] = Field(..., min_length=1)
-    recording: RecordingConfig = Field(default_factory=RecordingConfig)
+    description: str = Field("", description="one line on what the experiment shows")
+    run: RunConfig = Field(..., description="run settings")
+    plant: PlantConfig = Field(default_factory=PlantConfig, description="the plant")
+    references: References = Field(default_factory=References, description="per output")
+    disturbances: list[DisturbanceComponent] = Field(
+        default_factory=list, description="external torques [N·m], each on a named joint"
+    )
+    controllers: list[ControllerConfig] = Field(
+        ..., min_length=1, description="one or more controllers, each run separately"
+    )
+    recording: RecordingConfig = Field(
+        default_factory=RecordingConfig, description="recording options"
+    )
 
     @model_validator(mode="after")
     def _check_period_and_labels(self) -> Experiment:
@@ -572,3 +592,95 @@ def dump_toml(data: Mapping[str, Any]) -> str:
         return v
 
     return tomli_w.dumps(clean(data))
+
+
+def _type_name(ann: Any) -> str:
+    """Return a short human name for a field annotation (``float > 0``, ``[float, float]``)."""
+    import types
+    import typing
+
+    origin, args = typing.get_origin(ann), typing.get_args(ann)
+    if origin is Annotated:
+        base, bounds = _type_name(args[0]), []
+        for meta in args[1:]:
+            for attr, sym in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
+                for m in getattr(meta, "metadata", [meta]):
+                    if getattr(m, attr, None) is not None:
+                        bounds.append(f"{sym} {getattr(m, attr)}")
+        return " ".join([base, *bounds]) if bounds else base
+    if origin in (typing.Union, types.UnionType):
+        names = [_type_name(a) for a in args if a is not type(None)]
+        return " or ".join(names) + (" (optional)" if type(None) in args else "")
+    if origin is tuple:
+        return "[" + ", ".join(_type_name(a) for a in args) + "]"
+    if origin is list:
+        return f"list of {_type_name(args[0])}"
+    if origin is dict:
+        return "table"
+    if origin is Literal:
+        return "one of " + ", ".join(f"`{a}`" for a in args)
+    return getattr(ann, "__name__", str(ann))
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def _rows(model: type[BaseModel], prefix: str) -> list[tuple[str, str, str, str]]:
+    rows = []
+    for name, fld in model.model_fields.items():
+        key = f"{prefix}{name}"
+        sub = _model_in(fld.annotation)
+        default = (
+            "required" if fld.is_required() else repr(fld.get_default(call_default_factory=False))
+        )
+        if (
+            sub is not None
+            and sub.__name__ not in ("BaseModel",)
+            and not key.startswith(("references.", "disturbances"))
+        ):
+            rows.append((key, "table", "", _cell(fld.description or "")))
+            rows.extend(_rows(sub, f"{key}." if sub is not ControllerConfig else f"{key}[]."))
+            continue
+        # pydantic moves a bare Annotated's constraints into the field's own metadata.
+        ann = Annotated[(fld.annotation, *fld.metadata)] if fld.metadata else fld.annotation
+        rows.append((key, _cell(_type_name(ann)), _cell(default), _cell(fld.description or "")))
+    return rows
+
+
+def schema_markdown() -> str:
+    """Return Markdown tables of every config key and every signal type's parameters."""
+    from trms_sim.docgen import markdown_table
+
+    out = [markdown_table(["key", "type", "default", "meaning"], _rows(Experiment, ""))]
+    for unit, types, title in (
+        ("rad", REFERENCE_TYPES, "Reference types (`references.x1`, `references.x2`)"),
+        ("Nm", DISTURBANCE_TYPES, "Disturbance types (`[[disturbances]]`, with `joint`)"),
+    ):
+        out.append(f"### {title}")
+        for typ in types:
+            rows = [
+                (
+                    name.format(u=unit),
+                    _cell(_type_name(ann)),
+                    "required" if d is _REQUIRED else repr(d),
+                    _cell(desc),
+                )
+                for name, ann, d, desc in _SIGNAL_SPECS[typ]
+            ]
+            out.append(
+                f'`type = "{typ}"`\n\n'
+                + markdown_table(["parameter", "type", "default", "meaning"], rows)
+            )
+    return "\n\n".join(out)
+
+
+if __name__ == "__main__":
+    from trms_sim.docgen import replace_block
+
+    replace_block(
+        Path(__file__).resolve().parent.parent / "docs" / "experiments.md",
+        "schema",
+        schema_markdown(),
+        "python -m trms_sim.config",
+    )
