@@ -76,16 +76,14 @@ def validate(
         list[str], typer.Option("--set", help="Override a key: dotted.key=value (TOML value).")
     ] = [],  # noqa: B006 - typer reads the default; it is never mutated
 ) -> None:
-    """Validate experiment configs without running them."""
+    """Validate experiment configs (and build their plant and controllers) without running."""
+    from trms_sim.experiment import check_buildable
+
     bad = _bad_input_errors()
     for path in configs:
         try:
             exp, _ = _load(path, set_, None, None)
-            from trms_sim.experiment import build_controller, build_plant
-
-            build_plant(exp, path.parent)
-            for cc in exp.controllers:
-                build_controller(exp, cc)
+            check_buildable(exp, path.parent, str(path))
         except bad as exc:
             raise _fail(str(exc)) from None
         console.print(f"{path}: ok ({exp.name}, {len(exp.controllers)} controller(s))")
@@ -113,15 +111,17 @@ def run(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print only errors.")] = False,
 ) -> None:
     """Run experiments: write <out>/<experiment>/{<controller>.rrd, metrics.json, config.toml}."""
-    from trms_sim.experiment import run_experiment
+    from trms_sim.experiment import check_buildable, run_experiment
 
     if spawn and connect:
         raise _fail("--spawn and --connect exclude each other")
     bad = _bad_input_errors()
     loaded = []
-    for path in configs:  # validate everything before running anything
+    for path in configs:  # validate and build everything before running anything
         try:
-            loaded.append((path, *_load(path, set_, duration, seed)))
+            exp, resolved = _load(path, set_, duration, seed)
+            check_buildable(exp, path.parent, str(path))
+            loaded.append((path, exp, resolved))
         except bad as exc:
             raise _fail(str(exc)) from None
     diverged = []
@@ -143,7 +143,10 @@ def run(
             raise _fail(f"{path}: {exc}" if str(path) not in str(exc) else str(exc)) from None
         for name in result.diverged:
             err_console.print(
-                f"{path}: {name} diverged: {result.trajectories[name].failure}", markup=False
+                f"{path}: {name} diverged: {result.trajectories[name].failure}",
+                markup=False,
+                highlight=False,
+                soft_wrap=True,
             )
             diverged.append(name)
         if not quiet:

@@ -31,6 +31,7 @@ from trms_sim.trajectory import Trajectory
 
 __all__ = [
     "derived_seed",
+    "check_buildable",
     "build_plant",
     "build_references",
     "build_controller",
@@ -136,6 +137,28 @@ def run_controller(
         progress=progress,
         meta=meta,
     )
+
+
+def check_buildable(exp: Experiment, base_dir: Path, source: str) -> None:
+    """Build the plant and every controller once, so bad input fails before anything runs.
+
+    Raises:
+        ConfigError: one line naming ``source`` and the key (``plant.model``,
+            ``controllers[i].parameters``) when the model or a controller design is invalid.
+    """
+    from controllers.base import ControllerError
+    from trms_sim.config import ConfigError
+    from trms_sim.plant import ModelError
+
+    try:
+        build_plant(exp, base_dir)
+    except (ModelError, FileNotFoundError) as exc:
+        raise ConfigError(f"{source}: plant: {exc}") from None
+    for i, cc in enumerate(exp.controllers):
+        try:
+            build_controller(exp, cc)
+        except ControllerError as exc:
+            raise ConfigError(f"{source}: controllers[{i}].parameters: {exc}") from None
 
 
 @dataclass
