@@ -1,0 +1,453 @@
+"""Box-constrained QP backends behind one small interface.
+
+Every backend solves
+
+    minimise    0.5 zᵀ H z + fᵀ z
+    subject to  lb <= z <= ub
+
+where the Hessian H is fixed when the backend is built (it is factorised once, then) and only
+the linear term f, and optionally the bounds, change from one solve to the next. This is the
+shape of the condensed MPC problems in this package: after the change of variables to absolute
+inputs (see ``docs/impc.md``) every input constraint is a simple bound.
+
+Backends:
+
+* :class:`DAQPBackend` (``"daqp"``, the default): DAQP's dual active-set method, exact up to
+  round-off. The DAQP workspace is set up once; each solve only updates f (and the bounds), and
+  DAQP starts from the working set of the previous solve (a warm start).
+* :class:`OSQPBackend` (``"osqp"``): OSQP's ADMM, tolerances configurable, warm-started, with
+  optional solution polishing.
+
+A solver failure never raises from :meth:`BoxQP.solve`: the result carries a failure status and
+the caller decides on a fallback. Set-up errors (a Hessian that is not positive definite, bad
+shapes) do raise, at construction.
+
+Multiplier convention, common to all backends: ``lam`` satisfies ``H z + f + lam = 0``, with
+``lam_i > 0`` where the upper bound is active, ``lam_i < 0`` where the lower bound is active and
+``lam_i = 0`` where neither is.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from enum import IntEnum
+from typing import Any
+
+import daqp
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+__all__ = [
+    "QPStatus",
+    "QPResult",
+    "BoxQP",
+    "DAQPBackend",
+    "OSQPBackend",
+    "BACKENDS",
+    "make_qp",
+    "independent_blocks",
+]
+
+
+class QPStatus(IntEnum):
+    """Outcome of one QP solve (an ``int`` in telemetry).
+
+    Positive codes are successes, zero is "nothing solved yet", negative codes are failures.
+    """
+
+    NOT_SOLVED = 0
+    """No solve has happened yet."""
+    OPTIMAL = 1
+    """The solver found the constrained optimum."""
+    UNCONSTRAINED = 2
+    """The unconstrained optimum satisfies the bounds, so it is the optimum; no solver call."""
+    MAX_ITER = -1
+    """The solver stopped at its iteration (or time) limit; the iterate is not trusted."""
+    INFEASIBLE = -2
+    """The solver reports the bounds infeasible (e.g. lb > ub)."""
+    INACCURATE = -3
+    """OSQP stopped with a solution that meets only its relaxed tolerances."""
+    FAILED = -4
+    """Any other failure: numerical breakdown, non-finite data or result, an exception."""
+
+    @property
+    def success(self) -> bool:
+        """True for OPTIMAL and UNCONSTRAINED: the solution can be applied."""
+        return self > 0
+
+
+class QPResult:
+    """The result of a solve; one instance per backend, updated in place on every solve.
+
+    Attributes:
+        z: the solution (length n), a buffer owned by the backend and overwritten by the next
+            solve; copy it to keep it. After a failure it holds the solver's last iterate, or
+            NaN when there is none.
+        lam: bound multipliers (length n), convention ``H z + f + lam = 0``.
+        status: a :class:`QPStatus`.
+        iterations: iterations the solver used.
+        n_active: number of active bounds at the solution.
+    """
+
+    __slots__ = ("z", "lam", "status", "iterations", "n_active")
+
+    def __init__(self, n: int) -> None:
+        self.z = np.zeros(n)
+        self.lam = np.zeros(n)
+        self.status = QPStatus.NOT_SOLVED
+        self.iterations = 0
+        self.n_active = 0
+
+    @property
+    def success(self) -> bool:
+        """True when :attr:`z` is the optimum and can be applied."""
+        return self.status.success
+
+    def __repr__(self) -> str:
+        return (
+            f"QPResult(status={self.status.name}, iterations={self.iterations}, "
+            f"n_active={self.n_active}, n={len(self.z)})"
+        )
+
+
+def _as_bounds(n: int, lb: Any, ub: Any) -> tuple[np.ndarray, np.ndarray]:
+    lo = np.ascontiguousarray(np.broadcast_to(np.asarray(lb, dtype=float), (n,)))
+    hi = np.ascontiguousarray(np.broadcast_to(np.asarray(ub, dtype=float), (n,)))
+    return lo.copy(), hi.copy()
+
+
+class BoxQP(ABC):
+    """A box-constrained QP with a fixed Hessian: set up once, then :meth:`solve` per step.
+
+    Args:
+        H: the Hessian, symmetric positive definite, shape (n, n).
+        lb, ub: lower and upper bounds on z, shape (n,) or scalars (broadcast).
+
+    Raises:
+        ValueError: if H is not square, not symmetric or not positive definite, or the bounds
+            have the wrong shape.
+    """
+
+    name: str = ""
+
+    def __init__(self, H: np.ndarray, lb: Any, ub: Any) -> None:
+        H = np.array(H, dtype=float)
+        if H.ndim != 2 or H.shape[0] != H.shape[1] or H.shape[0] == 0:
+            raise ValueError(f"H must be a non-empty square matrix, got shape {H.shape}")
+        if not np.all(np.isfinite(H)):
+            raise ValueError("H must be finite")
+        if not np.allclose(H, H.T, rtol=1e-10, atol=1e-12 * np.abs(H).max()):
+            raise ValueError("H must be symmetric")
+        try:
+            np.linalg.cholesky(H)
+        except np.linalg.LinAlgError:
+            raise ValueError("H must be positive definite") from None
+        self.n = H.shape[0]
+        self.H = 0.5 * (H + H.T)
+        self.lb, self.ub = _as_bounds(self.n, lb, ub)
+        self.result = QPResult(self.n)
+
+    @abstractmethod
+    def solve(
+        self,
+        f: np.ndarray,
+        lb: np.ndarray | None = None,
+        ub: np.ndarray | None = None,
+        active: np.ndarray | None = None,
+    ) -> QPResult:
+        """Solve with linear term ``f`` (and new bounds, if given); never raises on failure.
+
+        Args:
+            f: linear term, shape (n,).
+            lb: new lower bounds, shape (n,); None keeps the current ones.
+            ub: new upper bounds, shape (n,); None keeps the current ones.
+            active: optional guess of the active set, shape (n,): +1 upper bound active, −1
+                lower bound active, 0 inactive. It replaces the backend's own warm start; it
+                changes the work done, never the optimum. Backends that cannot use it ignore
+                it.
+
+        Returns:
+            The backend's :class:`QPResult`, updated in place.
+        """
+
+    def _fail(self, status: QPStatus, iterations: int = 0) -> QPResult:
+        res = self.result
+        res.status = status
+        res.iterations = int(iterations)
+        res.n_active = 0
+        return res
+
+
+class DAQPBackend(BoxQP):
+    """DAQP (dual active set), set up once; per solve only f and the bounds are updated.
+
+    Warm start: DAQP keeps its working set between solves, so a solve starts from the previous
+    solve's active set (in MPC that set changes little from one step to the next). After a
+    failure the working set is cleared, so the next solve starts cold.
+
+    Args:
+        H, lb, ub: see :class:`BoxQP`.
+        iter_limit: DAQP's iteration limit (its default is 10000).
+        settings: further DAQP settings (``primal_tol``, ``dual_tol``, ...).
+    """
+
+    name = "daqp"
+
+    _FAIL = {
+        -1: QPStatus.INFEASIBLE,
+        -4: QPStatus.MAX_ITER,
+        -7: QPStatus.MAX_ITER,  # time limit
+    }
+
+    def __init__(
+        self,
+        H: np.ndarray,
+        lb: Any,
+        ub: Any,
+        *,
+        iter_limit: int | None = None,
+        settings: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__(H, lb, ub)
+        n = self.n
+        self._model = daqp.Model()
+        # Bounds only: an empty general-constraint matrix, so every bound is a simple bound.
+        self._A = np.zeros((0, n))
+        self._f = np.zeros(n)
+        exitflag, _ = self._model.setup(self.H, self._f, self._A, self.ub, self.lb)
+        if exitflag < 0:
+            raise ValueError(f"DAQP setup failed with exit flag {exitflag}")
+        opts = dict(settings or {})
+        if iter_limit is not None:
+            opts["iter_limit"] = int(iter_limit)
+        if opts:
+            unknown = set(opts) - set(self._model.settings)
+            if unknown:
+                valid = sorted(self._model.settings)
+                raise ValueError(f"unknown DAQP settings {sorted(unknown)}; valid: {valid}")
+            self._model.settings = opts
+        self._sense = np.zeros(n, dtype=np.int32)
+        self._cold = False
+
+    def solve(
+        self,
+        f: np.ndarray,
+        lb: np.ndarray | None = None,
+        ub: np.ndarray | None = None,
+        active: np.ndarray | None = None,
+    ) -> QPResult:
+        """Update f (and the bounds) and solve, warm-started from the last working set.
+
+        With ``active`` given, DAQP starts from that working set instead. It then factorises
+        it, which costs about as much as adding those bounds one by one, without the
+        overhead of one iteration per bound.
+        """
+        res = self.result
+        try:
+            if lb is not None:
+                np.copyto(self.lb, lb)
+            if ub is not None:
+                np.copyto(self.ub, ub)
+            bounds = lb is not None or ub is not None
+            if active is not None or self._cold:
+                sense = self._sense
+                if active is None:
+                    # The last solve failed: its working set is not to be trusted.
+                    sense[:] = 0
+                else:
+                    # DAQP's sense bits: 1 = active, 2 = at the lower bound.
+                    np.copyto(sense, np.where(active > 0, 1, np.where(active < 0, 3, 0)))
+                self._model.update(f=f, bupper=self.ub, blower=self.lb, sense=sense)
+            elif bounds:
+                self._model.update(f=f, bupper=self.ub, blower=self.lb)
+            else:
+                self._model.update(f=f)
+            x, fval, exitflag, info = self._model.solve()
+        except Exception:  # noqa: BLE001 - a solver error must not stop a run
+            self._cold = True
+            return self._fail(QPStatus.FAILED)
+        iterations = info["iterations"]
+        # A non-finite x makes the cost non-finite: one scalar test instead of n.
+        if exitflag < 1 or not math.isfinite(fval):
+            self._cold = True
+            res.z[:] = x if np.all(np.isfinite(x)) else np.nan
+            return self._fail(self._FAIL.get(exitflag, QPStatus.FAILED), iterations)
+        self._cold = False
+        np.copyto(res.z, x)
+        lam = info["lam"]
+        np.copyto(res.lam, lam)
+        res.status = QPStatus.OPTIMAL
+        res.iterations = int(iterations)
+        res.n_active = int(np.count_nonzero(lam))
+        return res
+
+
+class OSQPBackend(BoxQP):
+    """OSQP (ADMM), set up once with constraint matrix I; per solve ``update(q, l, u)``.
+
+    Warm-started from the previous primal and dual solution (OSQP's ``warm_starting``).
+
+    Args:
+        H, lb, ub: see :class:`BoxQP`.
+        eps_abs, eps_rel: OSQP's absolute and relative tolerances.
+        max_iter: OSQP's iteration limit.
+        polishing: run OSQP's polishing step, which recovers the active set and makes the
+            solution exact up to round-off when it succeeds.
+        settings: further OSQP settings.
+    """
+
+    name = "osqp"
+
+    def __init__(
+        self,
+        H: np.ndarray,
+        lb: Any,
+        ub: Any,
+        *,
+        eps_abs: float = 1e-6,
+        eps_rel: float = 1e-6,
+        max_iter: int = 4000,
+        polishing: bool = True,
+        settings: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__(H, lb, ub)
+        n = self.n
+        opts: dict[str, Any] = {
+            "verbose": False,
+            "eps_abs": float(eps_abs),
+            "eps_rel": float(eps_rel),
+            "max_iter": int(max_iter),
+            "polishing": bool(polishing),
+            "warm_starting": True,
+        }
+        opts.update(settings or {})
+        self.eps_abs = float(opts["eps_abs"])
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            sp.triu(sp.csc_matrix(self.H), format="csc"),
+            np.zeros(n),
+            sp.identity(n, format="csc"),
+            self.lb,
+            self.ub,
+            **opts,
+        )
+        S = osqp.SolverStatus
+        self._status = {
+            S.OSQP_SOLVED: QPStatus.OPTIMAL,
+            S.OSQP_SOLVED_INACCURATE: QPStatus.INACCURATE,
+            S.OSQP_MAX_ITER_REACHED: QPStatus.MAX_ITER,
+            S.OSQP_TIME_LIMIT_REACHED: QPStatus.MAX_ITER,
+            S.OSQP_PRIMAL_INFEASIBLE: QPStatus.INFEASIBLE,
+            S.OSQP_PRIMAL_INFEASIBLE_INACCURATE: QPStatus.INFEASIBLE,
+        }
+
+    def solve(
+        self,
+        f: np.ndarray,
+        lb: np.ndarray | None = None,
+        ub: np.ndarray | None = None,
+        active: np.ndarray | None = None,
+    ) -> QPResult:
+        """Update q (and l, u) and solve, warm-started from the last solution.
+
+        ``active`` is ignored: OSQP has no working set to seed.
+        """
+        res = self.result
+        try:
+            if lb is not None:
+                np.copyto(self.lb, lb)
+            if ub is not None:
+                np.copyto(self.ub, ub)
+            if lb is not None or ub is not None:
+                self._solver.update(q=f, l=self.lb, u=self.ub)
+            else:
+                self._solver.update(q=f)
+            out = self._solver.solve(raise_error=False)
+        except Exception:  # noqa: BLE001 - a solver error must not stop a run
+            return self._fail(QPStatus.FAILED)
+        status = self._status.get(out.info.status_val, QPStatus.FAILED)
+        x = out.x
+        if x is None or not np.all(np.isfinite(x)):
+            res.z[:] = np.nan
+            return self._fail(QPStatus.FAILED, out.info.iter)
+        np.copyto(res.z, x)
+        if status is not QPStatus.OPTIMAL:
+            return self._fail(status, out.info.iter)
+        np.copyto(res.lam, out.y)
+        res.status = status
+        res.iterations = int(out.info.iter)
+        # A bound counts as active when z sits on it to within OSQP's absolute tolerance.
+        tol = 10.0 * self.eps_abs
+        res.n_active = int(np.count_nonzero((res.z <= self.lb + tol) | (res.z >= self.ub - tol)))
+        return res
+
+
+BACKENDS: dict[str, type[BoxQP]] = {"daqp": DAQPBackend, "osqp": OSQPBackend}
+"""The available backends by name."""
+
+
+def make_qp(backend: str, H: np.ndarray, lb: Any, ub: Any, **options: Any) -> BoxQP:
+    """Build the backend named ``backend`` (``"daqp"`` or ``"osqp"``) for H and the bounds.
+
+    Args:
+        backend: a key of :data:`BACKENDS`.
+        H: the Hessian (see :class:`BoxQP`).
+        lb: lower bounds.
+        ub: upper bounds.
+        options: backend keyword options (see each backend).
+
+    Raises:
+        ValueError: for an unknown backend, listing the valid ones, or a bad H.
+    """
+    try:
+        cls = BACKENDS[backend]
+    except KeyError:
+        raise ValueError(
+            f"unknown QP backend {backend!r}; available: {', '.join(BACKENDS)}"
+        ) from None
+    return cls(H, lb, ub, **options)
+
+
+def independent_blocks(H: np.ndarray, groups: list[np.ndarray] | None = None) -> list[np.ndarray]:
+    """Split the variables of H into groups that H does not couple (exact zeros only).
+
+    With box bounds, a QP whose Hessian is block diagonal (after a permutation) is a set of
+    independent smaller QPs; solving them separately gives the same optimum, faster.
+
+    Args:
+        H: symmetric matrix, shape (n, n).
+        groups: optional partition of the variables into groups that must stay together
+            (e.g. all the predicted values of one input); by default each variable alone.
+
+    Returns:
+        The blocks, each a sorted array of variable indices, ordered by their first index.
+    """
+    n = H.shape[0]
+    groups = (
+        [np.array([i]) for i in range(n)] if groups is None else [np.asarray(g) for g in groups]
+    )
+    k = len(groups)
+    coupled = np.zeros((k, k), dtype=bool)
+    for a in range(k):
+        for b in range(a, k):
+            coupled[a, b] = coupled[b, a] = bool(np.any(H[np.ix_(groups[a], groups[b])] != 0.0))
+    # Connected components of the group-coupling graph.
+    label = -np.ones(k, dtype=int)
+    for start in range(k):
+        if label[start] >= 0:
+            continue
+        stack = [start]
+        label[start] = start
+        while stack:
+            a = stack.pop()
+            for b in np.flatnonzero(coupled[a]):
+                if label[b] < 0:
+                    label[b] = start
+                    stack.append(b)
+    blocks = [
+        np.sort(np.concatenate([groups[a] for a in range(k) if label[a] == lbl]))
+        for lbl in dict.fromkeys(label)
+    ]
+    return sorted(blocks, key=lambda b: int(b[0]))
