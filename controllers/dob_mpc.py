@@ -502,7 +502,8 @@ class DOBMPC(Controller):
         self._u_min = np.asarray(nom.u_min, dtype=float).copy()
         self._u_max = np.asarray(nom.u_max, dtype=float).copy()
         self._u_unsat = np.zeros(self.m)
-        self._u = np.zeros(self.m)
+        self._u = self._w[self._slice_u]  # view: the saturated u of the last step
+        self._p = self.p
         self._telemetry: dict[str, float] = dict.fromkeys(_TELEMETRY_KEYS, 0.0)
         self.reset()
 
@@ -519,7 +520,7 @@ class DOBMPC(Controller):
             x0 = np.linalg.lstsq(self.nominal.C, y0[: self.p], rcond=None)[0]
         self.observer.reset(x0, np.zeros(self.observer.nd))
         self._u_unsat[:] = 0.0
-        self._u = np.zeros(self.m)
+        self._u[:] = 0.0
         self._fill_telemetry()
 
     def step(self, t: float, y: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -533,16 +534,15 @@ class DOBMPC(Controller):
         # ESO.load(y) and ESO.finish(u) inlined: method calls cost ~0.4 µs each here.
         w = self._w
         w[self._slice_z] = self._z_next  # prior ẑ_{k|k-1} into the stacked buffer
-        w[self._slice_y] = y[: self.p]  # the angles y_k
+        w[self._slice_y] = y[: self._p]  # the angles y_k
         w[self._slice_r] = r
-        uu = self._u_unsat
+        uu, u = self._u_unsat, self._u  # u is a view of the buffer's u slot
         self._law_dot(w, out=uu)
-        u = _minimum(uu, self._u_max)  # a fresh array: the caller may keep it
+        # Saturate straight into the buffer: the observer gets the input the rotors got.
+        _minimum(uu, self._u_max, out=u)
         _maximum(u, self._u_min, out=u)
-        w[self._slice_u] = u  # the observer gets the saturated input the rotors got
         self._fused_dot(w, out=self._obs_out)
-        self._u = u
-        return u
+        return u.copy()  # a copy: the caller may keep it
 
     def used_estimate(self) -> np.ndarray:
         """Return [x̂; d̂] the law used at the last step (prior or posterior by form), a copy."""
