@@ -15,7 +15,7 @@ KEYS = list(registry())
 
 def test_the_builtins_are_registered_under_their_keys():
     assert {"impc", "dob_mpc"} <= set(KEYS)
-    for key, cls in registry().items():
+    for cls in registry().values():
         assert issubclass(cls, Controller)
 
 
