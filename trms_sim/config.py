@@ -196,7 +196,6 @@ def build_signal(component: BaseModel, unit: str, base_dir: Path, seed: int = 0)
         base_dir: folder that relative table files are resolved against.
         seed: run seed, used by random signals that give none.
     """
-
     # Only the spec's "{u}" keys carry the unit; phase_rad, for one, keeps its name.
     plain = {
         name.format(u=unit): name.replace("_{u}", "") for name, *_ in _SIGNAL_SPECS[component.type]
