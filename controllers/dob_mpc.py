@@ -222,6 +222,25 @@ def _condensed(G, H, C, B_dd, Q, R, P, N):
     return Ox, Ou, Od, Qbar, Rbar, Ir, Hess
 
 
+def _sqrtm_psd(W: np.ndarray) -> np.ndarray:
+    """Symmetric square root of a PSD matrix (negative round-off eigenvalues clipped)."""
+    lam, V = np.linalg.eigh(0.5 * (W + W.T))
+    return (V * np.sqrt(np.clip(lam, 0.0, None))) @ V.T
+
+
+def _weighted_lstsq(Ou: np.ndarray, Qbar: np.ndarray, Rbar: np.ndarray, B: np.ndarray):
+    """Return argmin_U ||Q̄^½ (B − O_u U)||² + ||R̄^½ U||², column by column.
+
+    Solved as one stacked least-squares problem (QR/SVD), not by the normal equations: its
+    conditioning is the square root of the Hessian's, which keeps the batch answer accurate
+    to ~1e-12 on unstable systems where the Hessian route loses digits.
+    """
+    Qh, Rh = _sqrtm_psd(Qbar), _sqrtm_psd(Rbar)
+    A = np.vstack([Qh @ Ou, Rh])
+    rhs = np.vstack([Qh @ B, np.zeros((Rh.shape[0], B.shape[1]))])
+    return np.linalg.lstsq(A, rhs, rcond=None)[0]
+
+
 def batch_gains(
     G: np.ndarray,
     H: np.ndarray,
@@ -235,16 +254,16 @@ def batch_gains(
     """Return (K_x, K_r, K_d) of problem (7) from its condensed (batch) least-squares form.
 
     The outputs over the horizon are Y = O_x x_0 + O_u U + O_d d; the optimum is
-    U* = (O_u'Q̄O_u + R̄)⁻¹ O_u'Q̄ (1⊗r − O_x x_0 − O_d d), whose first m rows give the gains.
+    U* = (O_u'Q̄O_u + R̄)⁻¹ O_u'Q̄ (1⊗r − O_x x_0 − O_d d), whose first m rows give the gains
+    (computed as the equivalent stacked least-squares problem, for accuracy).
     Independent of the recursion (used as the truth in tests). Cost O((N m)³): keep N modest.
     Arguments as in :func:`dp_stage_gains`.
     """
     G, H, C, B_dd, Q, R, P = _as2d(G, H, C, B_dd, Q, R, P)
     _check_problem(G, H, C, B_dd, Q, R, P, N)
     N, m = int(N), H.shape[1]
-    Ox, Ou, Od, Qbar, _, Ir, Hess = _condensed(G, H, C, B_dd, Q, R, P, N)
-    rhs = Ou.T @ Qbar @ np.hstack([Ox, Ir, Od])
-    sol = sla.solve(0.5 * (Hess + Hess.T), rhs, assume_a="pos")[:m]
+    Ox, Ou, Od, Qbar, Rbar, Ir, _ = _condensed(G, H, C, B_dd, Q, R, P, N)
+    sol = _weighted_lstsq(Ou, Qbar, Rbar, np.hstack([Ox, Ir, Od]))[:m]
     n, p = G.shape[0], C.shape[0]
     # u_0 = solx (−x_0) + solr r + sold (−d): the columns are K_x, K_r, K_d directly.
     return sol[:, :n].copy(), sol[:, n : n + p].copy(), sol[:, n + p :].copy()
@@ -271,9 +290,9 @@ def batch_solve(
     G, H, C, B_dd, Q, R, P = _as2d(G, H, C, B_dd, Q, R, P)
     _check_problem(G, H, C, B_dd, Q, R, P, N)
     N, m = int(N), H.shape[1]
-    Ox, Ou, Od, Qbar, Rbar, Ir, Hess = _condensed(G, H, C, B_dd, Q, R, P, N)
+    Ox, Ou, Od, Qbar, Rbar, Ir, _ = _condensed(G, H, C, B_dd, Q, R, P, N)
     free = Ir @ np.atleast_1d(r) - Ox @ np.atleast_1d(x0) - Od @ np.atleast_1d(d)
-    U = sla.solve(0.5 * (Hess + Hess.T), Ou.T @ Qbar @ free, assume_a="pos")
+    U = _weighted_lstsq(Ou, Qbar, Rbar, free[:, None])[:, 0]
     e = free - Ou @ U
     return U.reshape(N, m), float(e @ Qbar @ e + U @ Rbar @ U)
 
