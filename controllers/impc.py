@@ -22,6 +22,7 @@ model) the QP splits into one independent QP per block, each with its own shortc
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal
@@ -547,17 +548,27 @@ class IMPC(Controller):
             t: time [s] (unused: the law is time-invariant).
             y: measurement (x1, x2 [rad], x3, x4 [rad/s], F1, F2 [N]).
             r: reference for (x1, x2) [rad], held constant over the horizon.
+
+        A non-finite measurement or reference is rejected: u_{k−1} is held, the step counts
+        as a fallback with status FAILED, and neither the previous state nor the observer is
+        updated with it.
         """
         obs = self.observer
         x = self._x
         y_ang = y[: self.p]
+        self._th_r[:] = r
+        y_used = y_ang if obs is not None else y[: self.n]
+        # Two dot products: a NaN or inf anywhere makes them non-finite.
+        if not (
+            math.isfinite(float(y_used @ y_used)) and math.isfinite(float(self._th_r @ self._th_r))
+        ):
+            return self._reject()
         if obs is None:
             x[:] = y[: self.n]
         else:
             if self._current:
                 obs.correct(y_ang)
             np.copyto(x, obs.x_hat)
-        self._th_r[:] = r
         if self._have_prev:
             np.subtract(x, self._x_prev, out=self._th_dx)
         else:
@@ -617,6 +628,19 @@ class IMPC(Controller):
         tel["solver/active_bounds"] = float(active)
         tel["solver/used_shortcut"] = 1.0 if status is QPStatus.UNCONSTRAINED else 0.0
         return u.copy()
+
+    def _reject(self) -> np.ndarray:
+        """Hold u_{k−1} for a step whose data are not finite; record it as a fallback."""
+        self.fallbacks += 1
+        tel = self._telemetry
+        for i in range(1, 5):
+            tel[f"x_hat/x{i}"] = math.nan
+        tel["solver/status"] = float(int(QPStatus.FAILED))
+        tel["solver/iterations"] = 0.0
+        tel["solver/fallbacks"] = float(self.fallbacks)
+        tel["solver/active_bounds"] = 0.0
+        tel["solver/used_shortcut"] = 0.0
+        return self._u.copy()
 
     def _fall_back(self, blk: _Block) -> int:
         """Replace a failed block's plan; return the number of bounds active in it."""

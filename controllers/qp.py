@@ -82,13 +82,14 @@ class QPResult:
     """The result of a solve; one instance per backend, updated in place on every solve.
 
     Attributes:
-        z: the solution (length n), a buffer owned by the backend and overwritten by the next
-            solve; copy it to keep it. After a failure it holds the solver's last iterate, or
-            NaN when there is none.
+        z: the solution (length n), projected onto the box (so it is feasible exactly); a
+            buffer owned by the backend and overwritten by the next solve, copy it to keep
+            it. After a failure it holds the solver's last iterate, or NaN when there is none.
         lam: bound multipliers (length n), convention ``H z + f + lam = 0``.
         status: a :class:`QPStatus`.
         iterations: iterations the solver used.
-        n_active: number of active bounds at the solution.
+        n_active: number of bounds z holds with equality (within the backend's
+            ``active_tol``), weakly active ones (λ = 0) included.
     """
 
     __slots__ = ("z", "lam", "status", "iterations", "n_active")
@@ -147,7 +148,29 @@ class BoxQP(ABC):
         self.n = H.shape[0]
         self.H = 0.5 * (H + H.T)
         self.lb, self.ub = _as_bounds(self.n, lb, ub)
+        if np.any(self.lb > self.ub) or np.any(np.isnan(self.lb)) or np.any(np.isnan(self.ub)):
+            raise ValueError("bounds must satisfy lb <= ub (and not be NaN)")
         self.result = QPResult(self.n)
+        self.active_tol = 1e-9
+        """A bound counts as active when z is within this of it [units of z]."""
+
+    def _bad_data(
+        self, f: np.ndarray, lb: np.ndarray | None, ub: np.ndarray | None
+    ) -> QPStatus | None:
+        """Return a failure status if f or the new bounds are unusable, else None.
+
+        Checked here because the solvers do not all refuse bad data: DAQP reports an
+        "optimal" point for lb > ub and is then left with a corrupt warm start; OSQP prints an
+        error, keeps the old data and solves that.
+        """
+        if not math.isfinite(float(f @ f)):  # one dot product: NaN or inf anywhere shows
+            return QPStatus.FAILED
+        if lb is not None or ub is not None:
+            lo = self.lb if lb is None else lb
+            hi = self.ub if ub is None else ub
+            if not np.all(lo <= hi):  # also False for NaN
+                return QPStatus.INFEASIBLE
+        return None
 
     @abstractmethod
     def solve(
@@ -171,6 +194,26 @@ class BoxQP(ABC):
         Returns:
             The backend's :class:`QPResult`, updated in place.
         """
+
+    def _succeed(self, x: np.ndarray, lam: np.ndarray, iterations: int) -> QPResult:
+        """Store an optimal (x, λ): project x onto the box, count the bounds it sits on."""
+        res = self.result
+        z = res.z
+        np.copyto(z, x)
+        # The solvers meet the bounds only to round-off (DAQP) or tolerance (OSQP); the
+        # projection makes every returned z feasible exactly, moving it by no more than that.
+        np.minimum(z, self.ub, out=z)
+        np.maximum(z, self.lb, out=z)
+        np.copyto(res.lam, lam)
+        res.status = QPStatus.OPTIMAL
+        res.iterations = int(iterations)
+        # Active = holding with equality to within active_tol, whatever the multiplier: a
+        # weakly active bound (λ = 0) counts too, so the count does not depend on the solver.
+        tol = self.active_tol
+        res.n_active = int(
+            np.count_nonzero(z <= self.lb + tol) + np.count_nonzero(z >= self.ub - tol)
+        )
+        return res
 
     def _fail(self, status: QPStatus, iterations: int = 0) -> QPResult:
         res = self.result
@@ -245,6 +288,10 @@ class DAQPBackend(BoxQP):
         overhead of one iteration per bound.
         """
         res = self.result
+        bad = self._bad_data(f, lb, ub)
+        if bad is not None:
+            self._cold = True
+            return self._fail(bad)
         try:
             if lb is not None:
                 np.copyto(self.lb, lb)
@@ -275,13 +322,7 @@ class DAQPBackend(BoxQP):
             res.z[:] = x if np.all(np.isfinite(x)) else np.nan
             return self._fail(self._FAIL.get(exitflag, QPStatus.FAILED), iterations)
         self._cold = False
-        np.copyto(res.z, x)
-        lam = info["lam"]
-        np.copyto(res.lam, lam)
-        res.status = QPStatus.OPTIMAL
-        res.iterations = int(iterations)
-        res.n_active = int(np.count_nonzero(lam))
-        return res
+        return self._succeed(x, info["lam"], iterations)
 
 
 class OSQPBackend(BoxQP):
@@ -324,6 +365,7 @@ class OSQPBackend(BoxQP):
         }
         opts.update(settings or {})
         self.eps_abs = float(opts["eps_abs"])
+        self.active_tol = max(1e-9, 10.0 * self.eps_abs)
         self._solver = osqp.OSQP()
         self._solver.setup(
             sp.triu(sp.csc_matrix(self.H), format="csc"),
@@ -355,6 +397,9 @@ class OSQPBackend(BoxQP):
         ``active`` is ignored: OSQP has no working set to seed.
         """
         res = self.result
+        bad = self._bad_data(f, lb, ub)
+        if bad is not None:
+            return self._fail(bad)
         try:
             if lb is not None:
                 np.copyto(self.lb, lb)
@@ -375,13 +420,7 @@ class OSQPBackend(BoxQP):
         np.copyto(res.z, x)
         if status is not QPStatus.OPTIMAL:
             return self._fail(status, out.info.iter)
-        np.copyto(res.lam, out.y)
-        res.status = status
-        res.iterations = int(out.info.iter)
-        # A bound counts as active when z sits on it to within OSQP's absolute tolerance.
-        tol = 10.0 * self.eps_abs
-        res.n_active = int(np.count_nonzero((res.z <= self.lb + tol) | (res.z >= self.ub - tol)))
-        return res
+        return self._succeed(x, out.y, out.info.iter)
 
 
 BACKENDS: dict[str, type[BoxQP]] = {"daqp": DAQPBackend, "osqp": OSQPBackend}

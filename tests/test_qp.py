@@ -1,0 +1,193 @@
+"""The box-QP backends (controllers/qp.py): DAQP and OSQP, real solvers, no mocks."""
+
+import numpy as np
+import pytest
+
+from controllers.qp import (
+    BACKENDS,
+    DAQPBackend,
+    OSQPBackend,
+    QPStatus,
+    independent_blocks,
+    make_qp,
+)
+
+TIGHT_OSQP = {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 200000, "polishing": True}
+
+
+def random_box_qp(seed: int, n: int = 30, scale: float = 20.0):
+    """A random SPD Hessian (condition ~1e3) and a linear term large enough to hit bounds."""
+    rng = np.random.default_rng(seed)
+    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    H = Q @ np.diag(np.logspace(0, 3, n)) @ Q.T
+    H = 0.5 * (H + H.T)
+    f = scale * rng.standard_normal(n)
+    lb = -rng.uniform(0.5, 2.0, n)
+    ub = rng.uniform(0.5, 2.0, n)
+    return H, f, lb, ub
+
+
+def kkt_residuals(H, f, z, lam, lb, ub):
+    """Return (stationarity, primal infeasibility, complementarity) residuals."""
+    stat = np.abs(H @ z + f + lam).max()
+    primal = max(np.max(lb - z), np.max(z - ub), 0.0)
+    up = np.maximum(lam, 0.0)
+    lo = np.maximum(-lam, 0.0)
+    compl = max(np.max(up * np.abs(ub - z)), np.max(lo * np.abs(z - lb)))
+    return stat, primal, compl
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_daqp_solution_satisfies_the_kkt_conditions(seed):
+    H, f, lb, ub = random_box_qp(seed)
+    res = DAQPBackend(H, lb, ub).solve(f)
+    assert res.status is QPStatus.OPTIMAL
+    assert res.n_active > 0  # the case is constrained, so the test means something
+    stat, primal, compl = kkt_residuals(H, f, res.z, res.lam, lb, ub)
+    scale = np.abs(f).max()
+    assert stat <= 1e-10 * scale  # H z + f + λ = 0
+    assert primal == 0.0  # lb <= z <= ub exactly: the backend projects z onto the box
+    assert compl <= 1e-10 * scale  # λ_i ≠ 0 only on an active bound
+    # λ > 0 exactly where z sits on ub, λ < 0 where it sits on lb (the documented sign rule).
+    assert np.all(np.abs(res.z[res.lam > 0] - ub[res.lam > 0]) <= 1e-9)
+    assert np.all(np.abs(res.z[res.lam < 0] - lb[res.lam < 0]) <= 1e-9)
+    # Active count: bounds held with equality; weakly active ones (λ = 0) count too.
+    assert res.n_active >= np.count_nonzero(res.lam)
+
+
+@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("scale", [0.01, 20.0], ids=["interior", "bounds_active"])
+def test_daqp_and_osqp_agree_on_the_solution(seed, scale):
+    H, f, lb, ub = random_box_qp(seed, scale=scale)
+    a = DAQPBackend(H, lb, ub).solve(f)
+    b = OSQPBackend(H, lb, ub, **TIGHT_OSQP).solve(f)
+    assert a.status is QPStatus.OPTIMAL and b.status is QPStatus.OPTIMAL
+    assert np.abs(a.z - b.z).max() <= 1e-7  # in units of z
+    assert a.n_active == b.n_active
+    if scale < 1:
+        assert a.n_active == 0
+
+
+def test_an_interior_optimum_is_the_newton_step():
+    H, f, lb, ub = random_box_qp(0, scale=1e-3)
+    res = DAQPBackend(H, lb, ub).solve(f)
+    assert res.n_active == 0
+    assert np.abs(res.z - np.linalg.solve(H, -f)).max() <= 1e-12
+    assert np.abs(res.lam).max() == 0.0
+
+
+def test_daqp_warm_start_needs_fewer_iterations_for_a_nearby_problem():
+    H, f, lb, ub = random_box_qp(1)
+    qp = DAQPBackend(H, lb, ub)
+    cold = qp.solve(f).iterations
+    warm = qp.solve(f * (1 + 1e-4))
+    fresh = DAQPBackend(H, lb, ub).solve(f * (1 + 1e-4))
+    assert warm.iterations < cold
+    assert np.abs(warm.z - fresh.z).max() <= 1e-12  # the warm start changes only the work
+
+
+@pytest.mark.parametrize("guess", ["all_upper", "all_lower", "none", "random"])
+def test_an_active_set_guess_changes_the_work_not_the_optimum(guess):
+    H, f, lb, ub = random_box_qp(2)
+    ref = DAQPBackend(H, lb, ub).solve(f).z.copy()
+    n = len(f)
+    active = {
+        "all_upper": np.ones(n),
+        "all_lower": -np.ones(n),
+        "none": np.zeros(n),
+        "random": np.random.default_rng(0).integers(-1, 2, n).astype(float),
+    }[guess]
+    res = DAQPBackend(H, lb, ub).solve(f, active=active)
+    assert res.status is QPStatus.OPTIMAL
+    assert np.abs(res.z - ref).max() <= 1e-10
+
+
+def test_bounds_can_change_between_solves():
+    H, f, lb, ub = random_box_qp(3)
+    for name in BACKENDS:
+        opts = TIGHT_OSQP if name == "osqp" else {}
+        qp = make_qp(name, H, lb, ub, **opts)
+        qp.solve(f)
+        moved = qp.solve(f, lb=0.5 * lb, ub=0.5 * ub).z.copy()
+        fresh = make_qp(name, H, 0.5 * lb, 0.5 * ub, **opts).solve(f).z
+        assert np.abs(moved - fresh).max() <= 1e-7, name
+
+
+@pytest.mark.parametrize("name", sorted(BACKENDS))
+def test_crossed_bounds_report_infeasible_without_raising_and_do_not_spoil_the_warm_start(name):
+    H, f, lb, ub = random_box_qp(4)
+    opts = TIGHT_OSQP if name == "osqp" else {}
+    qp = make_qp(name, H, lb, ub, **opts)
+    ref = qp.solve(f).z.copy()
+    bad = qp.solve(f, lb=ub + 1.0, ub=lb)
+    assert bad.status is QPStatus.INFEASIBLE and not bad.success
+    again = qp.solve(f, lb=lb, ub=ub)
+    assert again.status is QPStatus.OPTIMAL
+    assert np.abs(again.z - ref).max() <= 1e-7
+
+
+@pytest.mark.parametrize("name", sorted(BACKENDS))
+def test_a_non_finite_linear_term_fails_without_raising(name):
+    H, f, lb, ub = random_box_qp(0)
+    qp = make_qp(name, H, lb, ub)
+    f_bad = f.copy()
+    f_bad[3] = np.nan
+    res = qp.solve(f_bad)
+    assert res.status is QPStatus.FAILED and not res.success
+    assert qp.solve(f).status is QPStatus.OPTIMAL
+
+
+def test_osqp_iteration_limit_reports_max_iter_without_raising():
+    H, f, lb, ub = random_box_qp(0)
+    res = OSQPBackend(H, lb, ub, max_iter=1).solve(f)
+    assert res.status is QPStatus.MAX_ITER
+    assert not res.success
+    assert res.iterations == 1
+
+
+def test_daqp_iteration_limit_reports_max_iter_without_raising():
+    H, f, lb, ub = random_box_qp(0)
+    res = DAQPBackend(H, lb, ub, iter_limit=2).solve(f)
+    assert res.status is QPStatus.MAX_ITER
+    assert not res.success
+
+
+def test_status_codes_are_positive_for_success_only():
+    assert {s for s in QPStatus if s.success} == {QPStatus.OPTIMAL, QPStatus.UNCONSTRAINED}
+    assert QPStatus.NOT_SOLVED == 0
+
+
+@pytest.mark.parametrize(
+    "H, message",
+    [
+        (np.array([[1.0, 0.0], [0.0, -1.0]]), "positive definite"),
+        (np.array([[1.0, 2.0], [0.0, 1.0]]), "symmetric"),
+        (np.ones((2, 3)), "square"),
+    ],
+)
+def test_a_bad_hessian_is_rejected_at_construction(H, message):
+    with pytest.raises(ValueError, match=message):
+        DAQPBackend(H, -1.0, 1.0)
+
+
+def test_unknown_backend_is_rejected_listing_the_valid_ones():
+    with pytest.raises(ValueError, match="available: daqp, osqp"):
+        make_qp("gurobi", np.eye(2), -1.0, 1.0)
+
+
+def test_unknown_daqp_setting_is_rejected_listing_the_valid_ones():
+    with pytest.raises(ValueError, match="iter_limit"):
+        DAQPBackend(np.eye(2), -1.0, 1.0, settings={"iterations": 3})
+
+
+def test_independent_blocks_finds_the_block_diagonal_structure():
+    H = np.zeros((6, 6))
+    H[np.ix_([0, 2, 4], [0, 2, 4])] = [[2, 1, 0], [1, 2, 1], [0, 1, 2]]
+    H[np.ix_([1, 3], [1, 3])] = [[2, 1], [1, 2]]
+    H[5, 5] = 1.0
+    blocks = independent_blocks(H)
+    assert [b.tolist() for b in blocks] == [[0, 2, 4], [1, 3], [5]]
+    # Grouping 3 with 5 forces their blocks together.
+    grouped = independent_blocks(H, [np.array([0]), np.array([2]), np.array([4]),
+                                     np.array([1]), np.array([3, 5])])  # fmt: skip
+    assert [b.tolist() for b in grouped] == [[0, 2, 4], [1, 3, 5]]
