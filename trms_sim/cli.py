@@ -266,6 +266,10 @@ def list_() -> None:
 
 
 # ---- commands defined in their own modules (report, sweeps) are registered here ----
+from trms_sim.sweep_cli import sweep, sweep_report  # noqa: E402
+
+app.command("sweep")(sweep)
+app.command("sweep-report")(sweep_report)
 # (end of registered commands)
 
 
