@@ -270,6 +270,9 @@ from trms_sim.sweep_cli import sweep, sweep_report  # noqa: E402
 
 app.command("sweep")(sweep)
 app.command("sweep-report")(sweep_report)
+from trms_sim.report_cli import report  # noqa: E402
+
+app.command("report")(report)
 # (end of registered commands)
 
 
