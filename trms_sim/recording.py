@@ -25,6 +25,7 @@ import functools
 import json
 import re
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -389,6 +390,8 @@ class Recorder:
             ``series_stride``-th controller call in the scalar series. 1 (the default) keeps every
             row; larger values trade resolution for recording cost, which grows with the number
             of rows (~0.1 us per entity-row, see docs/recordings.md).
+        flush_timeout_s: longest wait for the sinks at :meth:`close` [s]; a live viewer that
+            cannot be reached then costs a warning, never a hung run.
 
     Raises:
         ValueError: no sink (no path, no spawn, no connect_url), rig_rate_hz <= 0 or
@@ -406,6 +409,7 @@ class Recorder:
         rig_rate_hz: float = 50.0,
         min_send_interval_s: float = 0.1,
         series_stride: int = 1,
+        flush_timeout_s: float = 10.0,
     ) -> None:
         if path is None and not spawn and connect_url is None:
             raise ValueError("Recorder needs a path, spawn=True or a connect_url")
@@ -417,6 +421,7 @@ class Recorder:
         if int(series_stride) < 1:
             raise ValueError(f"series_stride must be >= 1, got {series_stride}")
         self.series_stride = int(series_stride)
+        self.flush_timeout_s = float(flush_timeout_s)
         # An explicit stream, never the global one, so that recordings never cross (tests and
         # sweeps may hold several at once).
         self._rec = rr.RecordingStream(application_id)
@@ -691,8 +696,13 @@ class Recorder:
             if self._started:
                 self._log_run_facts(status="incomplete", failure=None)
         self._closed = True
-        self._rec.flush()
-        # disconnect() finalises the file (footer) and ends the live streams.
+        try:
+            # Bounded: with an unreachable gRPC viewer an unbounded flush never returns.
+            self._rec.flush(timeout_sec=self.flush_timeout_s)
+        except RuntimeError as exc:  # a live sink failed; the file sink is still written below
+            warnings.warn(f"Rerun flush failed: {exc}", RuntimeWarning, stacklevel=2)
+        # disconnect() writes what the file sink still holds, its footer, and ends live streams
+        # (it waits ~5 s for a viewer that never answered).
         self._rec.disconnect()
 
     def __enter__(self) -> Recorder:
