@@ -35,7 +35,14 @@ from controllers.qp import BoxQP, QPStatus, independent_blocks, make_qp
 from trms_sim.model import NominalModel
 from trms_sim.params import PAPER_WEIGHTS
 
-__all__ = ["TELEMETRY_KEYS", "CondensedQP", "augmented_model", "condense", "IMPC"]
+__all__ = [
+    "TELEMETRY_KEYS",
+    "CondensedQP",
+    "augmented_model",
+    "condense",
+    "IMPC",
+    "params_markdown",
+]
 
 TELEMETRY_KEYS = (
     "x_hat/x1",
@@ -490,6 +497,10 @@ class IMPC(Controller):
                 )
             )
             start = stop
+        # (input, position of its first move in the permuted plan, lower, upper bound [N]).
+        self._first_move = [
+            (i, int(self._first[i]), float(self.u_min[i]), float(self.u_max[i])) for i in range(m)
+        ]
         self._shortcut = pr.unconstrained_shortcut
         self._shift = pr.fallback == "shift"
         self._guess = pr.cold_start_guess and pr.solver == "daqp"
@@ -605,10 +616,11 @@ class IMPC(Controller):
         if failed:
             self.fallbacks += 1
         u = self._u
-        np.take(U, self._first, out=u)
-        # np.clip has a slow Python-level wrapper; minimum/maximum do the same here.
-        np.minimum(u, self.u_max, out=u)
-        np.maximum(u, self.u_min, out=u)
+        # The first move, clipped to the bounds: scalar Python for m = 2 costs a fraction of
+        # np.take + np.minimum + np.maximum on 2-vectors.
+        for i, j, lo, hi in self._first_move:
+            v = U[j]
+            u[i] = lo if v < lo else (hi if v > hi else v)
         if self._shift:
             np.copyto(self._U_prev, U)
         self._have_plan = True
@@ -618,10 +630,11 @@ class IMPC(Controller):
             else:
                 obs.update(y_ang, u)
         tel = self._telemetry
-        tel["x_hat/x1"] = float(x[0])
-        tel["x_hat/x2"] = float(x[1])
-        tel["x_hat/x3"] = float(x[2])
-        tel["x_hat/x4"] = float(x[3])
+        x1, x2, x3, x4 = x.tolist()
+        tel["x_hat/x1"] = x1
+        tel["x_hat/x2"] = x2
+        tel["x_hat/x3"] = x3
+        tel["x_hat/x4"] = x4
         tel["solver/status"] = float(int(status))
         tel["solver/iterations"] = float(iterations)
         tel["solver/fallbacks"] = float(self.fallbacks)
@@ -685,3 +698,28 @@ class IMPC(Controller):
     def theta(self) -> np.ndarray:
         """The last θ = [r; Δx_k; y_k; u_{k−1}] the QP was built from, a copy."""
         return self._theta.copy()
+
+
+def params_markdown() -> str:
+    """Return the parameter table of :class:`IMPC` as Markdown (for ``docs/impc.md``)."""
+    from controllers.base import describe_params
+    from trms_sim.docgen import markdown_table
+
+    rows = [
+        (f"`{name}`", f"`{default}`", desc.replace("|", "\\|"))
+        for name, default, desc in describe_params(IMPC)
+    ]
+    return markdown_table(["parameter", "default", "meaning"], rows)
+
+
+if __name__ == "__main__":
+    from pathlib import Path
+
+    from trms_sim.docgen import replace_block
+
+    replace_block(
+        Path(__file__).resolve().parent.parent / "docs" / "impc.md",
+        "impc-params",
+        params_markdown(),
+        "python -m controllers.impc",
+    )

@@ -340,3 +340,12 @@ def test_reset_makes_runs_repeatable():
     _, U1 = simulate_nominal(ctrl, np.array([0.4, -0.3]), np.array([0.2, 1.0]), 400)
     _, U2 = simulate_nominal(ctrl, np.array([0.4, -0.3]), np.array([0.2, 1.0]), 400)
     assert np.array_equal(U1, U2)
+
+
+def test_the_parameter_table_in_the_docs_is_current():
+    from pathlib import Path
+
+    from controllers.impc import params_markdown
+
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "impc.md").read_text()
+    assert params_markdown() in doc, "regenerate with: python -m controllers.impc"
