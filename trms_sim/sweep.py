@@ -210,7 +210,9 @@ def _check_vary(where: str, v: VarySpec, mode: str) -> None:
 
 def _sweep_error(source: str, exc: ValidationError) -> str:
     """One line naming the file and the key of the first validation error."""
-    e = exc.errors()[0]
+    errors = exc.errors()
+    # An unknown key first: it is usually a typo, and explains the "missing" errors with it.
+    e = next((x for x in errors if x["type"] == "extra_forbidden"), errors[0])
     loc = e["loc"]
     key = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in loc).lstrip(".")
     msg = e["msg"]
@@ -223,7 +225,8 @@ def _sweep_error(source: str, exc: ValidationError) -> str:
             return f"{source}: {msg}"  # our validators name the key in the message
     elif "input" in e and not isinstance(e["input"], dict | list):
         msg += f" (got {e['input']!r})"
-    return f"{source}: {key or '<top level>'}: {msg}"
+    more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
+    return f"{source}: {key or '<top level>'}: {msg}{more}"
 
 
 def _allowed_keys(loc: Sequence[Any]) -> list[str]:
@@ -1059,9 +1062,10 @@ def report_plots(sweep_dir: str | Path, out_dir: str | Path | None = None) -> li
                     label=gname,
                     color=colours[g % len(colours)],
                 )
-                ux = np.unique(x[sel])
+                fin = sel & np.isfinite(y)
+                ux = np.unique(x[fin])
                 if 1 < len(ux) <= 30:  # a grid: join the per-value medians
-                    med = [np.nanmedian(y[sel & (x == u)]) for u in ux]
+                    med = [np.median(y[fin & (x == u)]) for u in ux]
                     ax.plot(ux + jitter, med, "-", lw=1, color=colours[g % len(colours)])
             bad = ~ok
             if bad.any():

@@ -67,6 +67,7 @@ def sweep(
         console.print(
             f"sweep {sw.name}: {sw.n_points} point(s), {len(sw.runs)} run(s){more}",
             highlight=False,
+            soft_wrap=True,
         )
 
     cluster = client = None
@@ -117,8 +118,13 @@ def sweep(
             f"{c['ok']} ok, {c['diverged']} diverged, {c['failed']} failed "
             f"in {result.wall_time_s:.1f} s",
             highlight=False,
+            soft_wrap=True,
         )
-        console.print(f"wrote {result.results_parquet} and {result.results_csv}", highlight=False)
+        console.print(
+            f"wrote {result.results_parquet} and {result.results_csv}",
+            highlight=False,
+            soft_wrap=True,
+        )
     if result.failed:
         raise typer.Exit(1)
 
@@ -191,6 +197,6 @@ def sweep_report(
     except ConfigError as exc:
         raise _fail(str(exc)) from None
     for p in paths:
-        console.print(f"wrote {p}", highlight=False)
+        console.print(f"wrote {p}", highlight=False, soft_wrap=True)
     if not paths:
-        console.print("no finite metrics to plot", highlight=False)
+        console.print("no finite metrics to plot", highlight=False, soft_wrap=True)
