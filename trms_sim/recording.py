@@ -24,6 +24,8 @@ from __future__ import annotations
 import functools
 import json
 import re
+import shutil
+import sys
 import time
 import warnings
 from collections.abc import Mapping, Sequence
@@ -364,6 +366,14 @@ def _blueprint(solver_entities: Sequence[str]) -> rrb.Blueprint:
 # --------------------------------------------------------------------------------------------
 
 
+def _viewer_executable() -> str | None:
+    """Return the venv's ``rerun`` viewer if ``rerun`` is not on PATH (venv not activated)."""
+    if shutil.which("rerun") is not None:
+        return None
+    beside = Path(sys.executable).parent / "rerun"
+    return str(beside) if beside.exists() else None
+
+
 class Recorder:
     """Write a run to a Rerun recording (an ``.rrd`` file and/or a live viewer).
 
@@ -433,7 +443,12 @@ class Recorder:
         if spawn:
             # Start the viewer only; the stream is attached below together with the file, since
             # set_sinks replaces whatever sinks a recording had.
-            rr.spawn(port=DEFAULT_GRPC_PORT, connect=False, recording=self._rec)
+            rr.spawn(
+                port=DEFAULT_GRPC_PORT,
+                connect=False,
+                recording=self._rec,
+                executable_path=_viewer_executable(),
+            )
             urls.append(f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy")
         if connect_url is not None and connect_url not in urls:
             urls.append(connect_url)
