@@ -84,7 +84,12 @@ def _physics_columns() -> list[tuple[str, str, int, EntitySpec]]:
     """(entity path, Trajectory field, column, spec) of every physics-rate scalar."""
     out: list[tuple[str, str, int, EntitySpec]] = []
     units = ("rad", "rad", "rad/s", "rad/s")
-    names = ("vertical-axis angle", "horizontal-axis angle", "x1 rate", "x2 rate")
+    names = (
+        "vertical-axis angle (the paper's 'pitch')",
+        "horizontal-axis angle (the paper's 'yaw')",
+        "x1 rate",
+        "x2 rate",
+    )
     for i in range(4):
         spec = EntitySpec(f"true state: {names[i]}", units[i], "physics", f"x{i + 1}")
         out.append((f"plant/state/x{i + 1}", "x", i, spec))
@@ -514,11 +519,7 @@ class Recorder:
         text = json.dumps(facts, indent=2, sort_keys=True, default=str)
         self._rec.log("meta/run", rr.TextDocument(text, media_type=rr.MediaType.TEXT), static=True)
         # Also as recording properties, which the viewer lists with the recording.
-        scalarish = {
-            k: v
-            for k, v in facts.items()
-            if isinstance(v, str | int | float | bool) and k != "meta"
-        }
+        scalarish = {k: v for k, v in facts.items() if isinstance(v, str | int | float | bool)}
         if scalarish:
             self._rec.send_property("run", rr.AnyValues(**scalarish))
 
