@@ -51,6 +51,7 @@ __all__ = [
     "run_one",
     "run_sweep",
     "start_local_cluster",
+    "default_workers",
     "collect_rows",
     "write_results",
     "read_results",
@@ -692,6 +693,14 @@ def _load_record(path: Path) -> dict[str, Any] | None:
 
 
 # ---------------------------------------------------------------------------- execution
+def default_workers() -> int:
+    """Return the default number of local workers: the CPU cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def start_local_cluster(n_workers: int = 2) -> Any:
     """Start a Dask LocalCluster of ``n_workers`` processes with one thread each.
 

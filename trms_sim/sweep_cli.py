@@ -24,7 +24,7 @@ def sweep(
             "-w",
             min=0,
             help="Local Dask workers (processes, 1 thread each); 0 runs in this process. "
-            "Default 2.",
+            "Default: the CPU cores (2 on a 2-core machine).",
         ),
     ] = None,
     scheduler: Annotated[
@@ -54,7 +54,7 @@ def sweep(
     # Imported here, not at the top: cli.py imports this module while it is itself loading.
     from trms_sim.cli import _fail, console, err_console
     from trms_sim.config import ConfigError
-    from trms_sim.sweep import load_sweep, run_sweep, start_local_cluster
+    from trms_sim.sweep import default_workers, load_sweep, run_sweep, start_local_cluster
 
     if workers is not None and scheduler is not None:
         raise _fail("--workers and --scheduler exclude each other")
@@ -72,7 +72,7 @@ def sweep(
 
     cluster = client = None
     try:
-        n = 2 if workers is None else workers
+        n = default_workers() if workers is None else workers
         if scheduler is not None or n > 0:
             from distributed import Client
 

@@ -1,0 +1,252 @@
+"""Sweep throughput: runs per second in-process and on 1 and 2 local Dask workers.
+
+The study is fixed: the paper step scenario at its full 10 s, a grid of 4 beam-mass factors
+(0.9, 0.95, 1.05, 1.1) times both controllers (impc, dob_mpc), so 8 runs. Each mode runs the
+study ``--repeats`` times into a fresh output folder (nothing resumed) after a warm-up run
+per worker (imports, first MuJoCo compile), and the median wall time is reported; cluster
+start-up is timed separately. From the 1-worker rate it estimates what a 10,000-run study
+of the same mix costs.
+
+Run from the repository root::
+
+    python -m benchmarks.bench_sweep            # writes the JSON and the docs/sweeps.md table
+
+Writes ``benchmarks/results/bench_sweep.json`` and the generated block ``sweep-benchmark`` in
+``docs/sweeps.md``, and prints the Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+COMMAND = "python -m benchmarks.bench_sweep"
+N_STUDY = 10_000
+STUDY = """name = "bench"
+description = "Benchmark: paper step scenario, 4 beam-mass factors x both controllers."
+base = "{base}"
+set = ["run.seed=0"]
+
+[sweep]
+mode = "grid"
+
+[[sweep.vary]]
+key = "plant.mismatch.mass_factor"
+values = [0.9, 0.95, 1.05, 1.1]
+"""
+
+
+def machine() -> dict:
+    cpu = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import dask
+    import distributed
+    import mujoco
+    import numpy
+
+    from trms_sim import __version__
+
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+        ).stdout.strip()
+    except OSError:
+        commit = ""
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "os": f"{platform.system()} {platform.release()}",
+        "python": platform.python_version(),
+        "numpy": numpy.__version__,
+        "mujoco": mujoco.__version__,
+        "dask": dask.__version__,
+        "distributed": distributed.__version__,
+        "trms_sim": __version__,
+        "commit": commit,
+    }
+
+
+def warm_up(client, sweep) -> None:
+    """Run one short run on every worker so imports and first compiles are not timed."""
+    from trms_sim.sweep import _spec_dict, run_one
+
+    spec = _spec_dict(sweep.runs[0], "warmup", False)
+    spec["config_toml"] = spec["config_toml"].replace("duration_s = 10.0", "duration_s = 0.2")
+    workers = list(client.scheduler_info()["workers"])
+    futs = [
+        client.submit(run_one, spec, workers=[w], pure=False, allow_other_workers=False)
+        for w in workers
+    ]
+    client.gather(futs)
+
+
+def time_mode(sweep, workers: int, repeats: int) -> dict:
+    from distributed import Client
+
+    from trms_sim.sweep import _spec_dict, run_one, run_sweep, start_local_cluster
+
+    cluster = client = None
+    startup = 0.0
+    if workers > 0:
+        t0 = time.perf_counter()
+        cluster = start_local_cluster(workers)
+        client = Client(cluster)
+        startup = time.perf_counter() - t0
+        warm_up(client, sweep)
+    else:
+        spec = _spec_dict(sweep.runs[0], "warmup", False)
+        spec["config_toml"] = spec["config_toml"].replace("duration_s = 10.0", "duration_s = 0.2")
+        run_one(spec)
+    times, per_run = [], {}
+    load = os.getloadavg()[0]
+    try:
+        for _ in range(repeats):
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                result = run_sweep(sweep, Path(tmp), client=client)
+                times.append(time.perf_counter() - t0)
+                assert result.status_counts["ok"] == len(sweep.runs), result.status_counts
+                for p in (result.out_dir / "runs").glob("*.json"):
+                    rec = json.loads(p.read_text())
+                    per_run.setdefault(rec["controller"], []).append(rec["wall_time_s"])
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    med = statistics.median(times)
+    return {
+        "workers": workers,
+        "startup_s": startup,
+        "wall_times_s": times,
+        "median_s": med,
+        "runs_per_s": len(sweep.runs) / med,
+        "run_time_s_by_controller": {k: statistics.median(v) for k, v in per_run.items()},
+        "load_average_1min_before": load,
+    }
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeats", type=int, default=5, help="repeats per mode (median)")
+    ap.add_argument(
+        "--json", type=Path, default=ROOT / "benchmarks" / "results" / "bench_sweep.json"
+    )
+    ap.add_argument("--docs", type=Path, default=ROOT / "docs" / "sweeps.md")
+    ap.add_argument("--no-docs", action="store_true", help="do not rewrite the docs table")
+    args = ap.parse_args(argv)
+
+    from trms_sim.sweep import load_sweep
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.toml"
+        path.write_text(STUDY.format(base=ROOT / "experiments" / "paper_step.toml"))
+        sweep = load_sweep(path)
+        modes = [time_mode(sweep, w, args.repeats) for w in (0, 1, 2)]
+
+    one, two = modes[1], modes[2]
+    per_worker = one["runs_per_s"]  # 1 worker: the per-worker rate, Dask overhead included
+    worker_hours = N_STUDY / per_worker / 3600
+    doc = {
+        "benchmark": "bench_sweep",
+        "study": {
+            "scenario": "paper_step (10 s simulated, 1 kHz physics and control)",
+            "runs": len(sweep.runs),
+            "controllers": ["impc", "dob_mpc"],
+            "varied": "plant.mismatch.mass_factor in (0.9, 0.95, 1.05, 1.1)",
+        },
+        "repeats": args.repeats,
+        "machine": machine(),
+        "modes": modes,
+        "speedup_2_vs_1": two["runs_per_s"] / one["runs_per_s"],
+        "parallel_efficiency_2": two["runs_per_s"] / (2 * one["runs_per_s"]),
+        "estimate_10k": {
+            "runs": N_STUDY,
+            "runs_per_s_per_worker": per_worker,
+            "worker_hours": worker_hours,
+            "assumption": (
+                "the same mix (paper_step, 10 s, impc and dob_mpc in equal parts) on workers "
+                "as fast as one worker here (a core each, 1 thread), scaling linearly: runs are "
+                "independent, and a task costs the scheduler about 1 ms against "
+                f"{1000 / per_worker:.0f} ms per run here; a 20 s scenario (the circle) "
+                "costs about twice as much"
+            ),
+            "wall_h_on_32_workers": worker_hours / 32,
+        },
+    }
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(doc, indent=2) + "\n")
+    table = markdown(doc)
+    print(table)
+    if not args.no_docs:
+        from trms_sim.docgen import replace_block
+
+        replace_block(args.docs, "sweep-benchmark", table, COMMAND)
+    return doc
+
+
+def markdown(doc: dict) -> str:
+    from trms_sim.docgen import markdown_table
+
+    rows = []
+    for m in doc["modes"]:
+        w = m["workers"]
+        label = "in-process (--workers 0)" if w == 0 else f"{w} worker{'s' if w > 1 else ''}"
+        rc = m["run_time_s_by_controller"]
+        rows.append(
+            [
+                label,
+                f"{m['median_s']:.2f}",
+                f"{m['runs_per_s']:.2f}",
+                f"{m['runs_per_s'] / max(1, m['workers']):.2f}",
+                f"{rc.get('impc', float('nan')):.2f} / {rc.get('dob_mpc', float('nan')):.2f}",
+                "–" if m["workers"] == 0 else f"{m['startup_s']:.1f}",
+            ]
+        )
+    header = [
+        "mode",
+        f"wall time, {doc['study']['runs']} runs [s] (median of {doc['repeats']})",
+        "runs/s",
+        "runs/s per worker",
+        "one run, impc / dob_mpc [s]",
+        "cluster start [s]",
+    ]
+    mc = doc["machine"]
+    est = doc["estimate_10k"]
+    lines = [
+        markdown_table(header, rows),
+        "",
+        f"2 workers vs 1: {doc['speedup_2_vs_1']:.2f}x "
+        f"(parallel efficiency {doc['parallel_efficiency_2']:.0%}).",
+        f"A {est['runs']:,}-run study of this mix: {est['worker_hours']:.1f} worker-hours at "
+        f"{est['runs_per_s_per_worker']:.2f} runs/s per worker, about "
+        f"{est['wall_h_on_32_workers'] * 60:.0f} min on 32 workers. "
+        f"Assumption: {est['assumption']}.",
+        "",
+        f"Study: {doc['study']['scenario']}, {doc['study']['varied']}, both controllers. "
+        f"Machine: {mc['cpu']}, {mc['cores']} cores, {mc['os']}; Python {mc['python']}, "
+        f"numpy {mc['numpy']}, MuJoCo {mc['mujoco']}, dask {mc['dask']}, "
+        f"distributed {mc['distributed']}, trms-sim {mc['trms_sim']} ({mc['commit']}). "
+        "1-min load average before each mode: "
+        + ", ".join(f"{m['load_average_1min_before']:.1f}" for m in doc["modes"])
+        + " (the machine is shared).",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()
