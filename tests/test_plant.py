@@ -323,6 +323,16 @@ def test_state_save_and_restore_reproduces_the_trajectory(plant):
     assert np.array_equal(plant.measure()[:4], plant.state)
 
 
+def test_load_finds_the_shipped_model_by_name_or_takes_any_path(tmp_path):
+    from trms_sim.assets import model_path
+
+    copy = tmp_path / "copy.xml"
+    copy.write_text(model_path("trms").read_text())
+    for plant in (Plant.load(), Plant.load("trms"), Plant.load(copy)):
+        assert plant.physical_params() == TABLE1
+    assert Plant.load(copy).path == copy
+
+
 def test_a_model_path_that_does_not_exist_is_a_clear_error():
     with pytest.raises(FileNotFoundError, match="nope.xml.*not found.*shipped models.*trms"):
         Plant("nope.xml")

@@ -242,6 +242,11 @@ class Plant:
         self.reset()
 
     # ---------------------------------------------------------------- setup
+    @classmethod
+    def load(cls, model: str | Path = "trms", **options) -> Plant:
+        """Load the shipped model (default) or any MJCF path; options as for the constructor."""
+        return cls(model, **options)
+
     @property
     def timestep(self) -> float:
         """Physics timestep [s]."""
