@@ -64,6 +64,8 @@ _NAMES = {
     "dob_mpc_offset_free": "DOB-MPC (offset-free)",
 }
 _COLORS = {"impc": "tab:blue", "dob_mpc": "tab:red", "dob_mpc_offset_free": "tab:green"}
+# The offset-free variant often lies on top of the paper variant: dash it so both stay visible.
+_STYLES = {"dob_mpc_offset_free": (0, (4, 2))}
 _CYCLE = (
     "tab:orange",
     "tab:purple",
@@ -278,9 +280,18 @@ def tracking_figure(
         for i, (label, tr) in enumerate(trajs.items()):
             c = controller_color(label, i)
             name = display_name(label)
-            ax_x.plot(tr.t, tr.x[:, axis], color=c, lw=1.2, gid=f"{label}/x{axis + 1}", label=name)
+            ls = _STYLES.get(label, "-")
+            ax_x.plot(
+                tr.t, tr.x[:, axis], color=c, ls=ls, lw=1.2, gid=f"{label}/x{axis + 1}", label=name
+            )
             ax_u.plot(
-                tr.t, tr.u_applied[:, axis], color=c, lw=1.0, gid=f"{label}/u{axis + 1}", label=name
+                tr.t,
+                tr.u_applied[:, axis],
+                color=c,
+                ls=ls,
+                lw=1.0,
+                gid=f"{label}/u{axis + 1}",
+                label=name,
             )
         for lim in (TABLE1.u_min, TABLE1.u_max):
             ax_u.axhline(lim, color="0.5", ls="-.", lw=0.7, gid="limit")
