@@ -367,7 +367,6 @@ def disturbance_figure(
                     label=f"estimated $\\hat d_{axis + 1}$ ({name})",
                 )
         ax.set_ylabel(f"$d_{axis + 1}$ [rad/s$^2$]")
-        ax.legend(loc="best", fontsize=8, framealpha=0.85)
     if not estimators:
         axes[0].text(
             0.01,
@@ -378,6 +377,8 @@ def disturbance_figure(
             fontsize=8,
         )
     _mark_failures(axes, trajs)
+    for ax in axes:  # after the failure marks, so the legend names them too
+        ax.legend(loc="best", fontsize=8, framealpha=0.85)
     axes[-1].set_xlabel("$t$ [s]")
     _apply_window(axes, t_range, run.duration_s)
     fig.suptitle(
