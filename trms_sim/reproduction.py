@@ -1015,6 +1015,44 @@ def verdict_claim3(circle: ScenarioResult) -> Verdict:
     )
 
 
+def _summary_table(
+    v1: Verdict, v2: Verdict, v3: Verdict, results: Mapping[str, ScenarioResult]
+) -> str:
+    from trms_sim.docgen import markdown_table
+
+    def ratios(sr: ScenarioResult, lab: str = "dob_mpc") -> str:
+        w = sr.windowed
+        return ", ".join(
+            f"RMSE {a} {_ratio_text(w[lab]['rmse'][a], w['impc']['rmse'][a])}× IMPC's "
+            f"({compare(w[lab]['rmse'][a], w['impc']['rmse'][a])})"
+            for a in AXES
+        )
+
+    step, circle = results["paper_step"], results["paper_circle"]
+    fi, fd, _ = _far_segment(step)
+    rel = [
+        f"{s}/d{i} {_g(results[s].dstats['dob_mpc'][f'd{i}']['rel_excl'], '{:.3g}')}"
+        for s in PAPER_SCENARIOS
+        for i in (1, 2)
+    ]
+    rows = [
+        [
+            "1 (steps)",
+            f"**{v1.outcome}**",
+            ratios(step) + f"; far-segment IAE x2 {_ratio_text(fd['iae'], fi['iae'])}× IMPC's",
+        ],
+        [
+            "2 (ESO reconstructs d)",
+            f"**{v2.outcome}**",
+            "relative d error, transients out: " + ", ".join(rel),
+        ],
+        ["3 (circle)", f"**{v3.outcome}**", ratios(circle)],
+    ]
+    for stem in BEYOND_SCENARIOS:
+        rows.append([f"beyond: `{stem}`", "(no claim)", ratios(results[stem])])
+    return markdown_table(["claim", "on this plant", "DOB-MPC against IMPC"], rows)
+
+
 def _verdict_md(v: Verdict) -> str:
     lines = [f"### Claim {v.claim}: **{v.outcome}**", "", f"> {v.quote}", "", f"Rule: {v.rule}", ""]
     lines += [f"- {e}" for e in v.evidence]
@@ -1100,9 +1138,9 @@ def _disagreement_weights(step: ScenarioResult) -> str:
         [
             'The paper compares the controllers "under identical conditions, including … '
             'penalty matrices". But eq. (5) weights the input *increment* Δu_k with R, and '
-            "eq. (7) the *absolute* input u_k: at T_s = 1 ms the same R = diag(50, 10) is a "
-            "mild penalty in the IMPC and a heavy one in the DOB-MPC (which must also hold the "
-            "gravity thrust against it). The two loops, linearised on the nominal model they "
+            "eq. (7) the *absolute* input u_k (including the thrust that holds the beam up), so "
+            "the same R need not give loops of the same speed. The two loops, linearised on the "
+            "nominal model they "
             "were designed on (the IMPC's unconstrained first move; the DOB-MPC's state "
             "feedback), have these poles (`impc_closed_loop_poles`, "
             "`dob_mpc_closed_loop_poles`):",
@@ -1210,7 +1248,10 @@ def _disagreement_model(step: ScenarioResult) -> str:
             f"IMPC's x2 IAE per radian of step is {_g(seg_i[near]['iae_per_rad'])} s on the "
             f"segment nearest x_d (r2 = {seg_i[near]['level']:.4g} rad) and "
             f"{_g(seg_i[far]['iae_per_rad'])} s on the farthest (r2 = "
-            f"{seg_i[far]['level']:.4g} rad); its largest settled error over the segments is "
+            f"{seg_i[far]['level']:.4g} rad), "
+            f"{_ratio_text(seg_i[far]['iae_per_rad'], seg_i[near]['iae_per_rad'])}× as much "
+            f"(DOB-MPC: {_ratio_text(seg_d[far]['iae_per_rad'], seg_d[near]['iae_per_rad'])}×); "
+            "its largest settled error over the segments is "
             f"{max(abs(s['settled_error']) for s in seg_i):.2e} rad.",
         ]
     )
@@ -1240,7 +1281,7 @@ def _disagreement_u_penalty(results: Mapping[str, ScenarioResult]) -> str:
             [
                 f"{i + 1}",
                 f"{off_p[i]:.3g}",
-                f"{off_o[i]:.2g}",
+                f"{0.0 if abs(off_o[i]) < 1e-12 else off_o[i]:.2g}",
                 f"{paper.K_d[i, i]:.4g}",
                 f"{of.K_d[i, i]:.4g}",
                 f"{full[i]:.4g}",
@@ -1313,7 +1354,8 @@ def _disagreement_saturation(step: ScenarioResult, sweep: ScenarioResult) -> str
         f"x2 overshoot stays within {lo:.3g}–{hi:.3g} % "
         + (
             "(within 25 % of the default's), so a faster d̂ does not remove it: it is not the "
-            "observer's lag."
+            "observer's lag. The longer saturation of the clipped law is consistent with it "
+            "being the cause, but this comparison alone does not prove it."
             if flat
             else "(more than 25 % of the default's spread), so the observer speed does change it."
         )
@@ -1386,7 +1428,12 @@ def _sweep_summary(sweeps: Mapping[str, ScenarioResult], results: Mapping[str, S
             f"- `{stem}`: lowest RMSE x1 at w_o = {best['x1'][len('dob_mpc_wo') :]} rad/s "
             f"({_g(sr.windowed[best['x1']]['rmse']['x1'])} rad; IMPC {_g(impc['x1'])}), "
             f"lowest RMSE x2 at w_o = {best['x2'][len('dob_mpc_wo') :]} rad/s "
-            f"({_g(sr.windowed[best['x2']]['rmse']['x2'])} rad; IMPC {_g(impc['x2'])}). "
+            f"({_g(sr.windowed[best['x2']]['rmse']['x2'])} rad; IMPC {_g(impc['x2'])}); "
+            + "across w_o RMSE x1 spans "
+            + "–".join(_g(f(sr.windowed[k]["rmse"]["x1"] for k in labels)) for f in (min, max))
+            + " rad and RMSE x2 "
+            + "–".join(_g(f(sr.windowed[k]["rmse"]["x2"] for k in labels)) for f in (min, max))
+            + " rad. "
             + (
                 "DOB-MPC is *better* than the IMPC on both axes at w_o = "
                 + ", ".join(k[len("dob_mpc_wo") :] for k in wins)
@@ -1574,9 +1621,9 @@ def build_document(
         "by that command; do not edit by hand. Compute times are wall-clock on the machine "
         "that ran it and vary between runs.",
         "",
-        "Summary of the verdicts (rules and numbers below): "
-        f"claim 1 **{v1.outcome}**, claim 2 **{v2.outcome}**, claim 3 **{v3.outcome}** on this "
-        "plant.",
+        "Summary (rules, numbers and causes below):",
+        "",
+        _summary_table(v1, v2, v3, results),
         "",
         "## Setup",
         "",
