@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 OUT ?= runs
 export MUJOCO_GL ?= egl
 
-.PHONY: test lint format run bench bench-quick docs clean .venv
+.PHONY: test lint format run reproduce bench bench-quick docs clean .venv
 
 .venv: $(STAMP)
 
@@ -32,6 +32,17 @@ format: $(STAMP)
 run: $(STAMP)
 	$(BIN)/trms run experiments/paper_step.toml experiments/paper_circle.toml --out $(OUT)
 	@echo "Open the recordings with:  $(BIN)/rerun $(OUT)/paper_step/*.rrd $(OUT)/paper_circle/*.rrd"
+
+# Regenerate docs/reproduction.md and its figures from fresh runs (runs/reproduction/).
+reproduce: $(STAMP)
+	$(BIN)/python -m trms_sim.reproduction
+
+# Regenerate every generated block of the docs except the benchmarks (see `make bench`).
+docs: $(STAMP)
+	$(BIN)/python docs/generate_model.py
+	$(BIN)/python -m trms_sim.config
+	$(BIN)/python -m controllers.impc
+	$(BIN)/python -m trms_sim.reproduction
 
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e ".[dev,bench]"

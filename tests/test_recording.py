@@ -357,3 +357,11 @@ def test_times_of_a_long_run_stay_exact_to_the_nanosecond(tmp_path: Path) -> Non
     record(path, traj)
     t, _ = rc.read_recording(path)["plant/state/x1"]
     assert np.max(np.abs(t - traj.t)) <= 1e-9
+
+
+def test_the_rig_columns_have_exactly_the_arrow_types_rerun_itself_writes():
+    # The viewer silently skips a component whose physical type differs (seen for the arrows).
+    from trms_sim.recording import rerun_column_types
+
+    for name, (ours, theirs) in rerun_column_types().items():
+        assert ours == theirs, name

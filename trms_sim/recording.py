@@ -252,10 +252,27 @@ def _f64_list(values: np.ndarray) -> pa.Array:
     return pa.ListArray.from_arrays(pa.array(_OFFSETS[: k + 1]), pa.array(values))
 
 
+def _fixed_list_type(width: int) -> pa.DataType:
+    """Rerun's own column type for a batch of float32 vectors: list<fixed_size_list[width]>."""
+    return pa.list_(pa.list_(pa.field("item", pa.float32(), nullable=False), width))
+
+
 def _fixed_list(values: np.ndarray, width: int) -> pa.Array:
-    """(k, width) float32 -> Arrow fixed_size_list<float32>[width]."""
+    """(k, width) -> one float32 vector per row, typed exactly as Rerun's ``columns()`` does.
+
+    The viewer matches components by physical type: a bare fixed_size_list with nullable items
+    is silently not drawn (seen for Arrows3D), so this mirrors
+    ``rr.Arrows3D.columns(vectors=...)`` to the letter.
+    """
+    global _OFFSETS
     flat = pa.array(np.ascontiguousarray(values, dtype=np.float32).reshape(-1))
-    return pa.FixedSizeListArray.from_arrays(flat, width)
+    inner = pa.FixedSizeListArray.from_arrays(
+        flat, type=pa.list_(pa.field("item", pa.float32(), nullable=False), width)
+    )
+    k = len(inner)
+    if k + 1 > len(_OFFSETS):
+        _OFFSETS = np.arange(2 * (k + 1), dtype=np.int32)
+    return pa.ListArray.from_arrays(pa.array(_OFFSETS[: k + 1]), inner)
 
 
 def _quat_z(angle: np.ndarray) -> np.ndarray:
@@ -473,7 +490,7 @@ class Recorder:
         self._phys_schema = pa.schema(
             [_TIME_FIELD] + [_field(p, _SCALAR, _F64_LIST) for p, _, _, _ in PHYSICS_COLUMNS]
         )
-        vec3, vec4 = pa.list_(pa.float32(), 3), pa.list_(pa.float32(), 4)
+        vec3, vec4 = _fixed_list_type(3), _fixed_list_type(4)
         self._rig_schema = pa.schema(
             [
                 _TIME_FIELD,
@@ -906,3 +923,19 @@ def list_entities(path: str | Path) -> list[str]:
 def read_provenance(path: str | Path) -> dict[str, Any]:
     """Return the run facts of an ``.rrd`` file: ``meta/run`` JSON plus ``config_toml``."""
     return read_contents(path).provenance
+
+
+def rerun_column_types() -> dict[str, tuple[pa.DataType, pa.DataType]]:
+    """Return, per rig component, (the Arrow type we send, the type Rerun's ``columns()`` makes).
+
+    The viewer draws a component only when its physical type matches, so the two must be
+    equal; a test checks it.
+    """
+    ours_vec = _fixed_list(np.zeros((1, 3)), 3).type
+    ours_quat = _fixed_list(np.zeros((1, 4)), 4).type
+    theirs_vec = rr.Arrows3D.columns(vectors=np.zeros((1, 3)))[0].as_arrow_array().type
+    theirs_quat = rr.Transform3D.columns(quaternion=np.zeros((1, 4)))[0].as_arrow_array().type
+    return {
+        "Arrows3D:vectors": (ours_vec, theirs_vec),
+        "Transform3D:quaternion": (ours_quat, theirs_quat),
+    }
