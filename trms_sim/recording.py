@@ -933,8 +933,10 @@ def rerun_column_types() -> dict[str, tuple[pa.DataType, pa.DataType]]:
     """
     ours_vec = _fixed_list(np.zeros((1, 3)), 3).type
     ours_quat = _fixed_list(np.zeros((1, 4)), 4).type
-    theirs_vec = rr.Arrows3D.columns(vectors=np.zeros((1, 3)))[0].as_arrow_array().type
-    theirs_quat = rr.Transform3D.columns(quaternion=np.zeros((1, 4)))[0].as_arrow_array().type
+    theirs_vec = next(iter(rr.Arrows3D.columns(vectors=np.zeros((1, 3))))).as_arrow_array().type
+    theirs_quat = (
+        next(iter(rr.Transform3D.columns(quaternion=np.zeros((1, 4))))).as_arrow_array().type
+    )
     return {
         "Arrows3D:vectors": (ours_vec, theirs_vec),
         "Transform3D:quaternion": (ours_quat, theirs_quat),
