@@ -4,8 +4,9 @@ The study is fixed: the paper step scenario at its full 10 s, a grid of 4 beam-m
 (0.9, 0.95, 1.05, 1.1) times both controllers (impc, dob_mpc), so 8 runs. Each mode runs the
 study ``--repeats`` times into a fresh output folder (nothing resumed) after a warm-up run
 per worker (imports, first MuJoCo compile), and the median wall time is reported; cluster
-start-up is timed separately. From the 1-worker rate it estimates what a 10,000-run study
-of the same mix costs.
+start-up is timed separately. The repeats are interleaved across the modes, so drifting load
+from other processes spreads over all of them; each run's CPU time is kept beside its wall
+time. From the 1-worker rate it estimates what a 10,000-run study of the same mix costs.
 
 Run from the repository root::
 
@@ -64,6 +65,14 @@ def machine() -> dict:
         commit = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
         ).stdout.strip()
+        # Uncommitted changes to the code that runs (not to docs or to other benchmarks).
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--", "trms_sim", "controllers"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
+        commit += "+dirty" if dirty else ""
     except OSError:
         commit = ""
     return {
@@ -94,50 +103,72 @@ def warm_up(client, sweep) -> None:
     client.gather(futs)
 
 
-def time_mode(sweep, workers: int, repeats: int) -> dict:
-    from distributed import Client
+class Mode:
+    """One way of running the study: in-process (0 workers) or a LocalCluster of N workers."""
 
-    from trms_sim.sweep import _spec_dict, run_one, run_sweep, start_local_cluster
+    def __init__(self, workers: int, sweep) -> None:
+        from distributed import Client
 
-    cluster = client = None
-    startup = 0.0
-    if workers > 0:
-        t0 = time.perf_counter()
-        cluster = start_local_cluster(workers)
-        client = Client(cluster)
-        startup = time.perf_counter() - t0
-        warm_up(client, sweep)
-    else:
-        spec = _spec_dict(sweep.runs[0], "warmup", False)
-        spec["config_toml"] = spec["config_toml"].replace("duration_s = 10.0", "duration_s = 0.2")
-        run_one(spec)
-    times, per_run = [], {}
-    load = os.getloadavg()[0]
-    try:
-        for _ in range(repeats):
-            with tempfile.TemporaryDirectory() as tmp:
-                t0 = time.perf_counter()
-                result = run_sweep(sweep, Path(tmp), client=client)
-                times.append(time.perf_counter() - t0)
-                assert result.status_counts["ok"] == len(sweep.runs), result.status_counts
-                for p in (result.out_dir / "runs").glob("*.json"):
-                    rec = json.loads(p.read_text())
-                    per_run.setdefault(rec["controller"], []).append(rec["wall_time_s"])
-    finally:
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
-    med = statistics.median(times)
-    return {
-        "workers": workers,
-        "startup_s": startup,
-        "wall_times_s": times,
-        "median_s": med,
-        "runs_per_s": len(sweep.runs) / med,
-        "run_time_s_by_controller": {k: statistics.median(v) for k, v in per_run.items()},
-        "load_average_1min_before": load,
-    }
+        from trms_sim.sweep import _spec_dict, run_one, start_local_cluster
+
+        self.workers = workers
+        self.cluster = self.client = None
+        self.startup_s = 0.0
+        self.times: list[float] = []
+        self.per_run: dict[str, list[tuple[float, float]]] = {}
+        self.loads: list[float] = []
+        if workers > 0:
+            t0 = time.perf_counter()
+            self.cluster = start_local_cluster(workers)
+            self.client = Client(self.cluster)
+            self.startup_s = time.perf_counter() - t0
+            warm_up(self.client, sweep)
+        else:
+            spec = _spec_dict(sweep.runs[0], "warmup", False)
+            spec["config_toml"] = spec["config_toml"].replace(
+                "duration_s = 10.0", "duration_s = 0.2"
+            )
+            run_one(spec)
+
+    def once(self, sweep) -> None:
+        """Run the whole study once into a fresh folder and keep its timings."""
+        from trms_sim.sweep import run_sweep
+
+        self.loads.append(os.getloadavg()[0])
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            result = run_sweep(sweep, Path(tmp), client=self.client)
+            self.times.append(time.perf_counter() - t0)
+            assert result.status_counts["ok"] == len(sweep.runs), result.status_counts
+            for p in (result.out_dir / "runs").glob("*.json"):
+                rec = json.loads(p.read_text())
+                self.per_run.setdefault(rec["controller"], []).append(
+                    (rec["wall_time_s"], rec["cpu_time_s"])
+                )
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+    def summary(self, n_runs: int) -> dict:
+        med = statistics.median(self.times)
+        return {
+            "workers": self.workers,
+            "startup_s": self.startup_s,
+            "wall_times_s": self.times,
+            "median_s": med,
+            "min_s": min(self.times),
+            "runs_per_s": n_runs / med,
+            "run_wall_s_by_controller": {
+                k: statistics.median(w for w, _ in v) for k, v in self.per_run.items()
+            },
+            "run_cpu_s_by_controller": {
+                k: statistics.median(c for _, c in v) for k, v in self.per_run.items()
+            },
+            "load_average_1min": self.loads,
+        }
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -156,11 +187,25 @@ def main(argv: list[str] | None = None) -> dict:
         path = Path(tmp) / "bench.toml"
         path.write_text(STUDY.format(base=ROOT / "experiments" / "paper_step.toml"))
         sweep = load_sweep(path)
-        modes = [time_mode(sweep, w, args.repeats) for w in (0, 1, 2)]
+        runners = []
+        try:
+            for w in (0, 1, 2):
+                runners.append(Mode(w, sweep))
+            # Interleaved repeats: load from other processes drifts; this spreads it evenly.
+            for _ in range(args.repeats):
+                for m in runners:
+                    m.once(sweep)
+        finally:
+            for m in reversed(runners):  # LIFO: each cluster restores the log level it found
+                m.close()
+        modes = [m.summary(len(sweep.runs)) for m in runners]
 
     one, two = modes[1], modes[2]
     per_worker = one["runs_per_s"]  # 1 worker: the per-worker rate, Dask overhead included
     worker_hours = N_STUDY / per_worker / 3600
+    # The same from CPU time per run (controllers in equal parts): what a dedicated core costs.
+    cpu = [statistics.mean(m["run_cpu_s_by_controller"].values()) for m in modes]
+    cpu_per_run = statistics.median(cpu)
     doc = {
         "benchmark": "bench_sweep",
         "study": {
@@ -186,6 +231,8 @@ def main(argv: list[str] | None = None) -> dict:
                 "costs about twice as much"
             ),
             "wall_h_on_32_workers": worker_hours / 32,
+            "cpu_s_per_run": cpu_per_run,
+            "cpu_hours": N_STUDY * cpu_per_run / 3600,
         },
     }
     args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -206,23 +253,26 @@ def markdown(doc: dict) -> str:
     for m in doc["modes"]:
         w = m["workers"]
         label = "in-process (--workers 0)" if w == 0 else f"{w} worker{'s' if w > 1 else ''}"
-        rc = m["run_time_s_by_controller"]
+        rw, rc = m["run_wall_s_by_controller"], m["run_cpu_s_by_controller"]
+        nan = float("nan")
         rows.append(
             [
                 label,
-                f"{m['median_s']:.2f}",
+                f"{m['median_s']:.2f} ({m['min_s']:.2f})",
                 f"{m['runs_per_s']:.2f}",
                 f"{m['runs_per_s'] / max(1, m['workers']):.2f}",
-                f"{rc.get('impc', float('nan')):.2f} / {rc.get('dob_mpc', float('nan')):.2f}",
+                f"{rw.get('impc', nan):.2f} / {rw.get('dob_mpc', nan):.2f}",
+                f"{rc.get('impc', nan):.2f} / {rc.get('dob_mpc', nan):.2f}",
                 "–" if m["workers"] == 0 else f"{m['startup_s']:.1f}",
             ]
         )
     header = [
         "mode",
-        f"wall time, {doc['study']['runs']} runs [s] (median of {doc['repeats']})",
+        f"{doc['study']['runs']} runs: wall time, median (min) of {doc['repeats']} [s]",
         "runs/s",
         "runs/s per worker",
-        "one run, impc / dob_mpc [s]",
+        "one run wall, impc / dob_mpc [s]",
+        "one run CPU, impc / dob_mpc [s]",
         "cluster start [s]",
     ]
     mc = doc["machine"]
@@ -234,16 +284,18 @@ def markdown(doc: dict) -> str:
         f"(parallel efficiency {doc['parallel_efficiency_2']:.0%}).",
         f"A {est['runs']:,}-run study of this mix: {est['worker_hours']:.1f} worker-hours at "
         f"{est['runs_per_s_per_worker']:.2f} runs/s per worker, about "
-        f"{est['wall_h_on_32_workers'] * 60:.0f} min on 32 workers. "
+        f"{est['wall_h_on_32_workers'] * 60:.0f} min on 32 workers "
+        f"({est['cpu_hours']:.1f} h from the CPU time per run, {est['cpu_s_per_run']:.2f} s). "
         f"Assumption: {est['assumption']}.",
         "",
         f"Study: {doc['study']['scenario']}, {doc['study']['varied']}, both controllers. "
         f"Machine: {mc['cpu']}, {mc['cores']} cores, {mc['os']}; Python {mc['python']}, "
         f"numpy {mc['numpy']}, MuJoCo {mc['mujoco']}, dask {mc['dask']}, "
         f"distributed {mc['distributed']}, trms-sim {mc['trms_sim']} ({mc['commit']}). "
-        "1-min load average before each mode: "
-        + ", ".join(f"{m['load_average_1min_before']:.1f}" for m in doc["modes"])
-        + " (the machine is shared).",
+        "Repeats interleaved across the modes; 1-min load average before the repeats: "
+        + ", ".join(f"{statistics.median(m['load_average_1min']):.1f}" for m in doc["modes"])
+        + " (the machine is shared; a run's wall time above its CPU time is time it waited "
+        "for a core).",
     ]
     return "\n".join(lines)
 

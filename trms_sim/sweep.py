@@ -614,10 +614,11 @@ def run_one(spec: Mapping[str, Any]) -> dict[str, Any]:
     Returns:
         The run record: ids, seed, varied values, ``status`` (ok | diverged | failed),
         ``error`` (the divergence cause or the exception, else None), ``metrics`` (as in
-        ``metrics.json``, or None), ``wall_time_s`` [s], ``host``, ``pid``, the config, and
+        ``metrics.json``, or None), ``wall_time_s`` and ``cpu_time_s`` (of this process) [s],
+        ``host``, ``pid``, the config, and
         with ``record`` the file contents under ``files`` (``rrd``/``npz`` bytes).
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rec = _record(spec, host=socket.gethostname(), pid=os.getpid())
     tmp = None
     try:
@@ -663,6 +664,7 @@ def run_one(spec: Mapping[str, Any]) -> dict[str, Any]:
                 f.unlink()
             tmp.rmdir()
     rec["wall_time_s"] = time.perf_counter() - t0
+    rec["cpu_time_s"] = time.process_time() - c0  # below wall time when the core is shared
     return rec
 
 
@@ -717,6 +719,9 @@ def start_local_cluster(n_workers: int = 2) -> Any:
         threads_per_worker=1,
         processes=True,
         dashboard_address=None,
+        # The scheduler's HTTP server (health, metrics) on a free port, not on 8787, which
+        # another cluster on this machine may hold.
+        scheduler_kwargs={"dashboard_address": ":0"},
         silence_logs=logging.ERROR,
     )
 
