@@ -1,0 +1,92 @@
+"""Whole processes: ``trms run`` end to end, and peak memory per configuration.
+
+``trms run experiments/paper_step.toml`` is timed as a user sees it: a new process, Python's
+start-up and every import included, both controllers run, recorded (``.rrd``), their metrics
+and ``.npz`` trajectories written. Beside it, to show where the time goes: ``trms --version``
+(interpreter + CLI start-up), the imports a run needs, and the same run with ``--no-record``.
+The subprocesses get this process's environment unchanged (BLAS threads at their default).
+"""
+
+from __future__ import annotations
+
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from benchmarks.common import ROOT, Settings
+from benchmarks.probe import run_probe
+
+_IMPORTS = (
+    "import mujoco, numpy, trms_sim.cli, trms_sim.experiment, trms_sim.recording, "
+    "controllers.impc, controllers.dob_mpc"
+)
+
+
+def _trms() -> list[str]:
+    exe = Path(sys.executable).with_name("trms")
+    if exe.exists():
+        return [str(exe)]
+    return [sys.executable, "-c", "from trms_sim.cli import app; app()"]
+
+
+def _wall(cmd: list[str]) -> float:
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr[-2000:]}")
+    return wall
+
+
+def run_e2e(settings: Settings, log) -> dict[str, Any]:
+    """Time ``trms run experiments/paper_step.toml`` and its parts; medians over the repeats."""
+    trms = _trms()
+    cfg = "experiments/paper_step.toml"
+    with tempfile.TemporaryDirectory(prefix="trms-e2e-") as tmp:
+        cmds = {
+            "trms --version": [*trms, "--version"],
+            "imports of a run": [sys.executable, "-c", _IMPORTS],
+            "trms run --no-record": [
+                *trms,
+                "run",
+                cfg,
+                "--out",
+                tmp,
+                "-q",
+                "--no-record",
+                *settings.e2e_args,
+            ],
+            "trms run": [*trms, "run", cfg, "--out", tmp, "-q", *settings.e2e_args],
+        }
+        _wall(cmds["trms --version"])  # warm the OS file cache: every repeat then alike
+        walls: dict[str, list[float]] = {k: [] for k in cmds}
+        for rep in range(settings.e2e_repeats):
+            log(f"trms run end to end, repeat {rep + 1}/{settings.e2e_repeats}")
+            for label, cmd in cmds.items():
+                walls[label].append(_wall(cmd))
+        written = sorted(p.name for p in (Path(tmp) / "paper_step").iterdir())
+    return {
+        "command": f"trms run {cfg}"
+        + (" " + " ".join(settings.e2e_args) if settings.e2e_args else ""),
+        "repeats": settings.e2e_repeats,
+        "outputs": written,
+        "wall_s": {k: statistics.median(v) for k, v in walls.items()},
+        "wall_runs_s": walls,
+    }
+
+
+def run_memory(settings: Settings, log) -> dict[str, Any]:
+    """Peak memory of one step-scenario run per controller, recorded and not, one process each."""
+    overrides = [a for o in settings.scenarios["paper_step"] for a in ("--set", o)]
+    out: dict[str, Any] = {}
+    for key in ("impc", "dob_mpc"):
+        for record in (False, True):
+            label = f"{key}{'+record' if record else ''}"
+            log(f"memory probe: {label}")
+            args = ["run", "--controller", key, *overrides] + (["--record"] if record else [])
+            out[label] = run_probe(args)
+    return out

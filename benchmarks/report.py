@@ -1,0 +1,494 @@
+"""Markdown tables of a results document, written into the generated blocks of the docs.
+
+Every number of ``docs/performance.md`` is inside a block written here; the prose around the
+blocks carries none.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from trms_sim.docgen import markdown_table, replace_block
+
+COMMAND = "python -m benchmarks.run --out benchmarks/results.json --docs docs/performance.md"
+
+
+def _f(v: Any, fmt: str = "{:.1f}") -> str:
+    return "–" if v is None else fmt.format(v)
+
+
+def caption(doc: dict[str, Any], peers: bool = False) -> str:
+    """Return the one-paragraph machine/versions/command caption printed under each table."""
+    e = doc["environment"]
+    v = e["versions"]
+    names = ["numpy", "scipy", "mujoco", "daqp", "osqp", "rerun"]
+    if peers:
+        names += ["cvxpy", "clarabel", "do-mpc", "casadi"]
+    vers = ", ".join(f"{n} {v.get(n) or 'not installed'}" for n in names)
+    la0, la1 = e["load_average_start"][0], e.get("load_average_end", [float("nan")])[0]
+    blas = e.get("blas_threads_timed")
+    blas_txt = (
+        f"BLAS (OpenBLAS {e['blas'][0].get('version')}, {e['blas'][0].get('architecture')}) at "
+        f"{blas} thread(s) in the timed sections (default {e.get('blas_threads_default')})"
+        if e.get("blas")
+        else "BLAS pool size not controlled (threadpoolctl not installed)"
+    )
+    mode = "quick mode (CI variant, not representative); " if doc.get("quick") else ""
+    return (
+        f"<sub>{mode}{e['cpu']}, {e['cores']} cores, {e['os']}; 1-min load average "
+        f"{la0:.1f} at the start, {la1:.1f} at the end (shared machine); Python {e['python']}, "
+        f"{vers}; {blas_txt}; repeats {doc['repeats']} (median); `{e['command']}` at "
+        f"{e['commit']}, {e['date']}.</sub>"
+    )
+
+
+def environment_block(doc: dict[str, Any]) -> str:
+    e = doc["environment"]
+    rows = [
+        ("CPU", f"{e['cpu']}, {e['cores']} cores"),
+        ("OS", e["os"]),
+        ("Python", e["python"]),
+        *((k, v or "not installed") for k, v in e["versions"].items()),
+        (
+            "BLAS pools",
+            "; ".join(
+                f"{p.get('internal_api')} {p.get('version')} {p.get('architecture')}, "
+                f"{p.get('num_threads')} threads"
+                for p in e["blas"]
+            )
+            or "unknown",
+        ),
+        ("BLAS threads, timed sections", str(e.get("blas_threads_timed"))),
+        ("OPENBLAS_* variables", ", ".join(f"{k}={v}" for k, v in e["env"].items())),
+        (
+            "load average (1, 5, 15 min) at start",
+            ", ".join(f"{x:.2f}" for x in e["load_average_start"]),
+        ),
+        ("load average at end", ", ".join(f"{x:.2f}" for x in e.get("load_average_end", []))),
+        ("benchmark wall time", f"{e.get('total_seconds', 0):.0f} s"),
+        ("command", f"`{e['command']}`"),
+        ("commit, date", f"{e['commit']}, {e['date']}"),
+    ]
+    return markdown_table(["", ""], rows)
+
+
+def targets_block(doc: dict[str, Any]) -> str:
+    rows = []
+    for t in doc["targets"]:
+        op = "≤" if t["kind"] == "max" else "≥"
+        if t["met"] is None:
+            verdict = "not measured"
+        elif t["met"]:
+            verdict = "met"
+        else:
+            verdict = f"**missed** by {t['by']:.2f}×"
+        meas = _f(t["measured"], "{:.3g}")
+        rows.append(
+            (
+                t["target"],
+                f"{op} {t['limit']:g} {t['unit']}",
+                f"{meas} {t['unit']}",
+                verdict,
+                t["bound"],
+            )
+        )
+    return (
+        markdown_table(["target", "limit", "measured", "verdict", "what bounds it / notes"], rows)
+        + "\n\n"
+        + caption(doc, peers=True)
+    )
+
+
+def per_step_block(doc: dict[str, Any]) -> str:
+    rows = []
+    for scen, ctrls in doc["per_step"].items():
+        for key, s in ctrls.items():
+            if s.get("n", 0) == 0:
+                continue
+            rows.append(
+                (
+                    scen,
+                    key,
+                    s["n"],
+                    _f(s["p50_us"]),
+                    _f(s["p90_us"]),
+                    _f(s["p99_us"]),
+                    _f(s["max_us"], "{:.0f}"),
+                    _f(s["first_us"], "{:.0f}"),
+                    _f(s["max_after_first_us"], "{:.0f}"),
+                    _f(s.get("worst_max_after_first_us"), "{:.0f}"),
+                    s.get("total_misses_after_first", 0),
+                    _f(s.get("shortcut_fraction"), "{:.1%}") if "shortcut_fraction" in s else "–",
+                )
+            )
+    head = [
+        "scenario",
+        "controller",
+        "calls",
+        "p50 [µs]",
+        "p90 [µs]",
+        "p99 [µs]",
+        "max [µs]",
+        "first call [µs]",
+        "max after first [µs]",
+        "worst max after first [µs]",
+        "calls > 1 ms after first (all repeats)",
+        "IMPC shortcut steps",
+    ]
+    return markdown_table(head, rows) + "\n\n" + caption(doc)
+
+
+def layers_block(doc: dict[str, Any]) -> str:
+    labels = {
+        "bare": "bare MuJoCo loop (mj_step2/mj_step1, copy sensordata, write ctrl)",
+        "plant": "Plant API loop (measure, step)",
+        "loop_zero": "run_closed_loop, controller u = 0",
+        "impc": "run_closed_loop + IMPC",
+        "dob_mpc": "run_closed_loop + DOB-MPC",
+        "impc+record": "run_closed_loop + IMPC + recording (.rrd)",
+        "dob_mpc+record": "run_closed_loop + DOB-MPC + recording (.rrd)",
+    }
+    out = []
+    for scen, L in doc["layers"].items():
+        rows = []
+        for key, label in labels.items():
+            e = L[key]
+            rows.append(
+                (
+                    label,
+                    _f(e["wall_s"], "{:.3f}"),
+                    _f(e["cpu_s"], "{:.3f}"),
+                    _f(e["per_step_us"]),
+                    _f(e["real_time_factor"], "{:.1f}"),
+                    _f(e["ratio_to_bare"], "{:.2f}"),
+                )
+            )
+        out.append(
+            f"**{scen}** ({L['simulated_s']:g} s simulated, {L['steps']} physics steps, 1 kHz)"
+            + "\n\n"
+            + markdown_table(
+                [
+                    "layer",
+                    "wall [s]",
+                    "CPU [s]",
+                    "wall per step [µs]",
+                    "real-time factor",
+                    "× bare loop",
+                ],
+                rows,
+            )
+        )
+    return "\n\n".join(out) + "\n\n" + caption(doc)
+
+
+def solvers_block(doc: dict[str, Any]) -> str:
+    s = doc["solvers"]
+    rows = []
+    for label, v in s["variants"].items():
+        a, q = v["all_steps"], v["solver_steps"]
+        rows.append(
+            (
+                label,
+                _f(a.get("p50_us")),
+                _f(a.get("p90_us")),
+                _f(a.get("p99_us")),
+                _f(a.get("max_after_first_us"), "{:.0f}"),
+                f"{v['solver_step_fraction']:.1%}",
+                _f(q.get("p50_us")),
+                _f(q.get("p99_us")),
+                _f(v["iterations_mean_on_solver_steps"], "{:.1f}"),
+                _f(v["iterations_max"], "{:.0f}"),
+                v["fallbacks"],
+                _f(v["max_abs_diff_vs_daqp_N"], "{:.1e}"),
+            )
+        )
+    head = [
+        "variant",
+        "p50 [µs]",
+        "p90 [µs]",
+        "p99 [µs]",
+        "max after first [µs]",
+        "steps that call the solver",
+        "solver steps p50 [µs]",
+        "solver steps p99 [µs]",
+        "iterations per solver step, mean",
+        "iterations, max",
+        "fallbacks",
+        "max |u − u_DAQP| [N]",
+    ]
+    cal = s["osqp_calibration"]
+    tried = ", ".join(f"eps {t['eps']:g}: {t['max_abs_diff_N']:.1e} N" for t in cal["tried"])
+    note = (
+        f"OSQP tolerance (eps_abs = eps_rel, polishing on): {cal['eps']:g}, the loosest of those "
+        f"tried whose first moves agree with DAQP's to 1e-6 N on every step "
+        f"({'agrees' if cal['agrees'] else 'NONE agreed'}; tried {tried})."
+    )
+    return markdown_table(head, rows) + "\n\n" + note + "\n\n" + caption(doc)
+
+
+def solver_only_block(doc: dict[str, Any]) -> str:
+    rows = []
+    for label, v in doc["solvers"]["solver_only"].items():
+        if not v.get("steps"):
+            rows.append((label, 0, *["–"] * 8))
+            continue
+        rows.append(
+            (
+                label,
+                _f(v["steps"], "{:.0f}"),
+                _f(v["step_p50_us"]),
+                _f(v["step_p99_us"]),
+                _f(v["solver_p50_us"]),
+                _f(v["solver_p99_us"]),
+                _f(v["rest_p50_us"]),
+                _f(v["rest_p99_us"]),
+                f"{v['solver_share_of_time']:.0%}",
+                _f(v["solver_us_per_iteration_median"]),
+            )
+        )
+    head = [
+        "configuration (DAQP steps only)",
+        "steps",
+        "step p50 [µs]",
+        "step p99 [µs]",
+        "DAQP solve p50 [µs]",
+        "DAQP solve p99 [µs]",
+        "rest of step p50 [µs]",
+        "rest of step p99 [µs]",
+        "DAQP share of step time",
+        "DAQP µs per iteration (median)",
+    ]
+    return markdown_table(head, rows) + "\n\n" + caption(doc)
+
+
+def peers_block(doc: dict[str, Any]) -> str:
+    p = doc["peers"]
+    if "skipped" in p:
+        return f"Peers not run: {p['skipped']}.\n\n" + caption(doc, peers=True)
+    rows = []
+    for r in p["results"]:
+        rows.append(
+            (
+                r["peer"],
+                r["sample"],
+                r["steps"],
+                f"{r['solver_step_fraction_ours']:.0%}",
+                _f(r["ours"]["p50_us"]),
+                _f(r["peer_stats"]["p50_us"] / 1000, "{:.2f}"),
+                _f(r["peer_stats"]["p99_us"] / 1000, "{:.2f}"),
+                _f(r["ratio_p50"], "{:.0f}"),
+                _f(r["ratio_mean"], "{:.0f}"),
+                _f(r["max_abs_diff_N"], "{:.1e}"),
+                "yes" if r["agrees"] else "**no**",
+                _f(r.get("first_solve_s", r.get("build_s")), "{:.2f}"),
+            )
+        )
+    head = [
+        "peer",
+        "sample",
+        "steps",
+        "our DAQP steps",
+        "ours p50 [µs]",
+        "peer p50 [ms]",
+        "peer p99 [ms]",
+        "× ours (p50)",
+        "× ours (mean)",
+        "max |u − u_ours| [N]",
+        "agrees ≤ 1e-6 N",
+        "set-up / first solve [s]",
+    ]
+    lines = [markdown_table(head, rows)]
+    smp = p["samples"]
+    lines.append(
+        "Samples (control-call indices of the reference run): "
+        + "; ".join(f"{k}: {v['steps']} steps, {v['first']}…{v['last']}" for k, v in smp.items())
+        + "."
+    )
+    for name, why in p.get("blocked", {}).items():
+        lines.append(f"**Blocked: {name}** — {why}.")
+    return "\n\n".join(lines) + "\n\n" + caption(doc, peers=True)
+
+
+def recording_block(doc: dict[str, Any]) -> str:
+    rows = []
+    scen = "paper_step"
+    L = doc["layers"][scen]
+    mem = doc["memory"]
+    for key in ("impc", "dob_mpc"):
+        plain, rec = L[key], L[f"{key}+record"]
+        mp, mr = mem.get(key, {}), mem.get(f"{key}+record", {})
+        rows.append(
+            (
+                key,
+                _f(plain["wall_s"], "{:.3f}"),
+                _f(rec["wall_s"], "{:.3f}"),
+                _f(rec["wall_s"] - plain["wall_s"], "{:+.3f}"),
+                _f(plain["cpu_s"], "{:.3f}"),
+                _f(rec["cpu_s"], "{:.3f}"),
+                _f(rec["cpu_s"] - plain["cpu_s"], "{:+.3f}"),
+                _f(mp.get("maxrss_MiB")),
+                _f(mr.get("maxrss_MiB")),
+                _f(mp.get("growth_MiB")),
+                _f(mr.get("growth_MiB")),
+                _f(mp.get("tracemalloc_peak_MiB")),
+                _f(mr.get("tracemalloc_peak_MiB")),
+                _f(rec.get("rrd_bytes", 0) / 2**20, "{:.2f}"),
+            )
+        )
+    head = [
+        "controller",
+        "wall, no record [s]",
+        "wall, record [s]",
+        "Δ wall [s]",
+        "CPU, no record [s]",
+        "CPU, record [s]",
+        "Δ CPU [s]",
+        "peak RSS, no record [MiB]",
+        "peak RSS, record [MiB]",
+        "RSS growth in run, no record [MiB]",
+        "RSS growth in run, record [MiB]",
+        "Python heap peak, no record [MiB]",
+        "Python heap peak, record [MiB]",
+        ".rrd [MiB]",
+    ]
+    return markdown_table(head, rows) + "\n\n" + caption(doc)
+
+
+def scaling_block(doc: dict[str, Any]) -> str:
+    s = doc["scaling"]
+    rows = []
+    for r in s["rows"]:
+        ip, dp, mem = r["impc_per_step"], r["dob_per_step"], r["impc_memory"]
+        rows.append(
+            (
+                r["N"],
+                r["qp_variables"],
+                _f(r["impc_setup_s"] * 1e3, "{:.1f}"),
+                _f(ip.get("p50_us")),
+                _f(ip.get("p99_us")),
+                _f(ip.get("shortcut_fraction"), "{:.0%}"),
+                _f(mem.get("tracemalloc_peak_MiB"), "{:.2f}"),
+                _f(mem.get("tracemalloc_retained_MiB"), "{:.2f}"),
+                _f(mem.get("growth_MiB"), "{:.1f}"),
+                _f(r["dob_dp_gains_s"] * 1e3, "{:.2f}"),
+                _f(r["dob_setup_s"] * 1e3, "{:.1f}"),
+                _f(dp.get("p50_us")),
+                _f(dp.get("p99_us")),
+            )
+        )
+    head = [
+        "N",
+        "QP variables",
+        "IMPC set-up [ms]",
+        "IMPC p50 [µs]",
+        "IMPC p99 [µs]",
+        "IMPC shortcut steps",
+        "IMPC build heap peak [MiB]",
+        "IMPC retained heap [MiB]",
+        "IMPC build RSS growth [MiB]",
+        "DOB-MPC dp_gains [ms]",
+        "DOB-MPC set-up [ms]",
+        "DOB-MPC p50 [µs]",
+        "DOB-MPC p99 [µs]",
+    ]
+    note = (
+        f"Per-step times on the first {s['segment_s']:g} s of {s['scenario']} "
+        "(closed loop, real plant)."
+    )
+    return markdown_table(head, rows) + "\n\n" + note + "\n\n" + caption(doc)
+
+
+def e2e_block(doc: dict[str, Any]) -> str:
+    e = doc["e2e"]
+    rows = [
+        (f"`{k}`", _f(v, "{:.2f}"), ", ".join(f"{x:.2f}" for x in e["wall_runs_s"][k]))
+        for k, v in e["wall_s"].items()
+    ]
+    note = f"Outputs of one run: {', '.join(e['outputs'])}. Command timed: `{e['command']}`."
+    return (
+        markdown_table(["process", f"wall, median of {e['repeats']} [s]", "each run [s]"], rows)
+        + "\n\n"
+        + note
+        + "\n\n"
+        + caption(doc)
+    )
+
+
+def blas_block(doc: dict[str, Any]) -> str:
+    b = doc["blas_threads"]
+    if "skipped" in b:
+        return f"Not measured: {b['skipped']}.\n\n" + caption(doc)
+    rows = []
+    for key in ("impc", "dob_mpc"):
+        for label, n in (("1", "1"), ("default", str(b["default_threads"]))):
+            s = b[label][key]
+            rows.append(
+                (
+                    key,
+                    n,
+                    _f(s["p50_us"]),
+                    _f(s["p99_us"]),
+                    _f(s["max_after_first_us"], "{:.0f}"),
+                    _f(s.get("worst_max_after_first_us"), "{:.0f}"),
+                    s.get("total_misses_after_first", 0),
+                    _f(s["wall_s"], "{:.3f}"),
+                )
+            )
+    head = [
+        "controller",
+        "BLAS threads",
+        "p50 [µs]",
+        "p99 [µs]",
+        "max after first [µs]",
+        "worst max after first [µs]",
+        "calls > 1 ms (all repeats)",
+        "whole run wall [s]",
+    ]
+    return markdown_table(head, rows) + "\n\n" + caption(doc)
+
+
+def sweeps_block(doc: dict[str, Any]) -> str:
+    s = doc["sweeps"]
+    if not s.get("available"):
+        return "No sweep benchmark results found; run `python -m benchmarks.bench_sweep`."
+    rows = [
+        (
+            "in-process" if m["workers"] == 0 else f"{m['workers']} Dask worker(s)",
+            _f(m["runs_per_s"], "{:.2f}"),
+            _f(m["median_s"], "{:.2f}"),
+        )
+        for m in s["modes"]
+    ]
+    mc = s.get("machine", {})
+    return (
+        markdown_table(["mode", "runs/s", f"{s['study'].get('runs')} runs, median wall [s]"], rows)
+        + "\n\n"
+        + f"<sub>Copied from `{s['path']}` (written by `python -m benchmarks.bench_sweep`, "
+        f"a separate process and time, commit {mc.get('commit')}; {mc.get('cpu')}, "
+        f"{mc.get('cores')} cores). Study: {s['study'].get('scenario')}, "
+        f"{s['study'].get('varied')}. Details and the 10,000-run estimate: "
+        "[sweeps.md](sweeps.md#throughput).</sub>"
+    )
+
+
+BLOCKS = {
+    "perf-environment": environment_block,
+    "perf-targets": targets_block,
+    "perf-per-step": per_step_block,
+    "perf-layers": layers_block,
+    "perf-solvers": solvers_block,
+    "perf-solver-only": solver_only_block,
+    "perf-peers": peers_block,
+    "perf-recording": recording_block,
+    "perf-scaling": scaling_block,
+    "perf-e2e": e2e_block,
+    "perf-blas": blas_block,
+    "perf-sweeps": sweeps_block,
+}
+
+
+def write_docs(doc: dict[str, Any], path: Path) -> None:
+    """Rewrite every generated block of ``path`` from the results document."""
+    for name, fn in BLOCKS.items():
+        replace_block(path, name, fn(doc), COMMAND)

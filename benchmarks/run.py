@@ -1,0 +1,155 @@
+"""Run every benchmark in one process and write ``results.json`` (and ``docs/performance.md``).
+
+Usage, from the repository root::
+
+    python -m benchmarks.run --out benchmarks/results.json --docs docs/performance.md
+    python -m benchmarks.run --quick --out runs/bench-quick.json     # CI: well under a minute
+
+One process, so that every ratio (controller vs bare loop, ours vs the peers, 1 vs default
+BLAS threads) is between numbers measured minutes apart on the same machine state; repeats
+of timed configurations are interleaved so that drifting load spreads over all of them.
+The memory probes and ``trms run`` are subprocesses started from this run.
+
+BLAS: the timed in-process sections run with the BLAS pools limited to one thread
+(``--blas-threads``; threadpoolctl), as a control loop should; one section measures the same
+controllers with the default pool size, to show whether it matters.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from benchmarks.common import (
+    FULL,
+    QUICK,
+    ROOT,
+    Settings,
+    blas_info,
+    blas_threads,
+    clean,
+    environment,
+    quiet_stdout,
+)
+
+
+def _log(msg: str) -> None:
+    print(f"[bench {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def _sweep_results() -> dict[str, Any]:
+    """Return the sweep benchmark's last results (``benchmarks.bench_sweep``), if present."""
+    path = ROOT / "benchmarks" / "results" / "bench_sweep.json"
+    if not path.exists():
+        return {"available": False, "path": str(path.relative_to(ROOT))}
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        return {"available": False, "error": str(exc)}
+    modes = [
+        {
+            "workers": m.get("workers"),
+            "runs_per_s": m.get("runs_per_s"),
+            "median_s": m.get("median_s"),
+        }
+        for m in doc.get("modes", [])
+    ]
+    return {
+        "available": True,
+        "path": str(path.relative_to(ROOT)),
+        "study": doc.get("study", {}),
+        "repeats": doc.get("repeats"),
+        "machine": doc.get("machine", {}),
+        "modes": modes,
+        "speedup_2_vs_1": doc.get("speedup_2_vs_1"),
+    }
+
+
+def run_all(settings: Settings, blas: int | None, command: str, log=_log) -> dict[str, Any]:
+    """Run every section; return the results document (not yet cleaned for JSON)."""
+    from benchmarks.layers import run_blas_check, run_layers
+    from benchmarks.peers import run_peers
+    from benchmarks.process import run_e2e, run_memory
+    from benchmarks.scaling import run_scaling
+    from benchmarks.solvers import run_solvers
+    from benchmarks.targets import evaluate
+
+    env = environment(command)
+    pools = [p for p in blas_info() if p.get("internal_api") in ("openblas", "mkl", "blis")]
+    default_threads = pools[0]["num_threads"] if pools else None
+    env["blas_threads_timed"] = blas if pools else None
+    env["blas_threads_default"] = default_threads
+    doc: dict[str, Any] = {"quick": settings.quick, "repeats": settings.repeats, "environment": env}
+    timings: dict[str, float] = {}
+    t_all = time.perf_counter()
+
+    def section(name: str, fn):
+        t0 = time.perf_counter()
+        log(f"section {name} ...")
+        out = fn()
+        timings[name] = time.perf_counter() - t0
+        log(f"section {name}: {timings[name]:.1f} s")
+        return out
+
+    with blas_threads(blas), quiet_stdout():
+        doc.update(section("layers", lambda: run_layers(settings, log)))
+        doc["solvers"], data = section("solvers", lambda: run_solvers(settings, log))
+        doc["peers"] = section("peers", lambda: run_peers(data, settings, log))
+        doc["scaling"] = section("scaling", lambda: run_scaling(settings, log))
+    doc["blas_threads"] = section(
+        "blas", lambda: run_blas_check(settings, default_threads if pools else None, log)
+    )
+    doc["memory"] = section("memory", lambda: run_memory(settings, log))
+    doc["e2e"] = section("e2e", lambda: run_e2e(settings, log))
+    doc["sweeps"] = _sweep_results()
+    doc["targets"] = evaluate(doc)
+    env["load_average_end"] = list(os.getloadavg())
+    env["section_seconds"] = timings
+    env["total_seconds"] = time.perf_counter() - t_all
+    return doc
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """Parse the command line, run the benchmarks, write the JSON (and the docs)."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="tiny variant for CI (no peers)")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results.json")
+    ap.add_argument("--docs", type=Path, default=None, help="rewrite this Markdown's blocks")
+    ap.add_argument("--repeats", type=int, default=None, help="override the repeats")
+    ap.add_argument("--no-peers", action="store_true", help="skip cvxpy and do-mpc")
+    ap.add_argument(
+        "--blas-threads",
+        default="1",
+        help="BLAS threads for the timed sections: a number, or 'default' (no limit)",
+    )
+    args = ap.parse_args(argv)
+    settings = QUICK if args.quick else FULL
+    if args.repeats is not None or args.no_peers:
+        from dataclasses import replace
+
+        settings = replace(
+            settings,
+            repeats=args.repeats or settings.repeats,
+            peers=settings.peers and not args.no_peers,
+        )
+    blas = None if args.blas_threads == "default" else int(args.blas_threads)
+    command = "python -m benchmarks.run " + " ".join(argv if argv is not None else sys.argv[1:])
+    doc = clean(run_all(settings, blas, command.strip()))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    _log(f"wrote {args.out}")
+    if args.docs is not None:
+        from benchmarks.report import write_docs
+
+        write_docs(doc, args.docs)
+        _log(f"rewrote the generated blocks of {args.docs}")
+    return doc
+
+
+if __name__ == "__main__":
+    main()

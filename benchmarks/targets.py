@@ -1,0 +1,152 @@
+"""The performance targets of this 2-core machine, checked against a results document.
+
+Each target is (name, what is measured, comparison, limit). A missed target says by how much
+and, where the results show it, what bounds the number (the solver's own cost, the loop's
+layers, the process start-up).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+SCENARIOS = ("paper_step", "paper_circle")
+
+
+def _row(
+    target: str, limit: float, measured: float | None, unit: str, kind: str, bound: str = ""
+) -> dict[str, Any]:
+    """One target row; ``kind`` is "max" (measured <= limit) or "min" (measured >= limit)."""
+    if measured is None:
+        return {
+            "target": target,
+            "limit": limit,
+            "measured": None,
+            "unit": unit,
+            "kind": kind,
+            "met": None,
+            "by": None,
+            "bound": bound or "not measured in this run",
+        }
+    met = measured <= limit if kind == "max" else measured >= limit
+    by = None if met else (measured / limit if kind == "max" else limit / measured)
+    return {
+        "target": target,
+        "limit": limit,
+        "measured": measured,
+        "unit": unit,
+        "kind": kind,
+        "met": bool(met),
+        "by": by,
+        "bound": bound,
+    }
+
+
+def _get(d: Any, *keys: Any) -> Any:
+    for k in keys:
+        if not isinstance(d, dict) or k not in d:
+            return None
+        d = d[k]
+    return d
+
+
+def _impc_bound(doc: dict[str, Any]) -> str:
+    so = _get(doc, "solvers", "solver_only", "daqp (split, n=100 per block)")
+    frac = _get(doc, "solvers", "variants", "daqp", "solver_step_fraction")
+    if not so or not so.get("steps"):
+        return ""
+    return (
+        f"the tail is the DAQP steps ({(frac or 0):.0%} of the step run): DAQP's own solve "
+        f"p50 {so['solver_p50_us']:.0f} / p99 {so['solver_p99_us']:.0f} µs at n = 100 per "
+        f"rotor, the rest of such a step p50 {so['rest_p50_us']:.0f} / p99 "
+        f"{so['rest_p99_us']:.0f} µs"
+    )
+
+
+def _layers_bound(doc: dict[str, Any], scen: str, key: str) -> str:
+    L = _get(doc, "layers", scen)
+    if not L:
+        return ""
+    return (
+        f"bare loop {L['bare']['per_step_us']:.1f} µs/step; Plant API "
+        f"{L['plant']['per_step_us']:.1f}, run_closed_loop with u = 0 "
+        f"{L['loop_zero']['per_step_us']:.1f}, with {key} {L[key]['per_step_us']:.1f} µs/step"
+    )
+
+
+def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:
+    """Return the targets table rows for a results document."""
+    rows = []
+    ib = _impc_bound(doc)
+    for scen in SCENARIOS:
+        st = _get(doc, "per_step", scen, "impc")
+        if not st:
+            continue
+        rows.append(_row(f"IMPC median per step ({scen})", 30, st.get("p50_us"), "µs", "max"))
+        rows.append(_row(f"IMPC p99 per step ({scen})", 100, st.get("p99_us"), "µs", "max", ib))
+        worst = st.get("worst_max_after_first_us")
+        rows.append(
+            _row(
+                f"IMPC max after the first solve ({scen}), median of repeats",
+                1000,
+                st.get("max_after_first_us"),
+                "µs",
+                "max",
+                f"worst of {st.get('repeats')} repeats {worst:.0f} µs; "
+                f"{st.get('total_misses_after_first', 0)} calls over 1 ms in all repeats"
+                if worst is not None
+                else "",
+            )
+        )
+    for scen in SCENARIOS:
+        st = _get(doc, "per_step", scen, "dob_mpc")
+        if st:
+            rows.append(_row(f"DOB-MPC p99 per step ({scen})", 15, st.get("p99_us"), "µs", "max"))
+    peers = _get(doc, "peers", "results") or []
+    window = {r["peer"]: r for r in peers if r.get("sample") == "window"}
+    for prefix, limit in (("cvxpy", 100), ("do-mpc", 500)):
+        res = [r for r in peers if r["peer"].startswith(prefix) and r.get("sample") == "spread"]
+        if not res:
+            reason = _get(doc, "peers", "skipped") or "; ".join(
+                f"{k}: {v}"
+                for k, v in (_get(doc, "peers", "blocked") or {}).items()
+                if k.startswith(prefix)
+            )
+            rows.append(_row(f"faster per step than {prefix} (×)", limit, None, "×", "min", reason))
+            continue
+        best = min(res, key=lambda r: r["ratio_p50"])  # the fastest backend of that peer
+        w = window.get(best["peer"])
+        note = f"vs {best['peer']}, median per step on the run-wide sample (chunks over the run)"
+        if w:
+            note += (
+                f"; on the constrained window ({w['solver_step_fraction_ours']:.0%} DAQP steps) "
+                f"{w['ratio_p50']:.0f}×"
+            )
+        rows.append(
+            _row(f"faster per step than {prefix} (×)", limit, best["ratio_p50"], "×", "min", note)
+        )
+    for scen in SCENARIOS:
+        L = _get(doc, "layers", scen)
+        if not L:
+            continue
+        for key, limit in (("dob_mpc", 10), ("impc", 30)):
+            rows.append(
+                _row(
+                    f"{key} whole run / bare loop ({scen})",
+                    limit,
+                    L[key]["ratio_to_bare"],
+                    "×",
+                    "max",
+                    _layers_bound(doc, scen, key),
+                )
+            )
+    e2e = _get(doc, "e2e", "wall_s")
+    if e2e:
+        w = e2e
+        bound = (
+            f"trms --version {w['trms --version']:.2f} s, imports of a run "
+            f"{w['imports of a run']:.2f} s, --no-record {w['trms run --no-record']:.2f} s"
+        )
+        rows.append(
+            _row(f"`{doc['e2e']['command']}` wall, median", 3.0, w["trms run"], "s", "max", bound)
+        )
+    return rows

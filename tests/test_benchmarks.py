@@ -1,0 +1,155 @@
+"""The benchmark runner's quick mode: every section runs and yields finite numbers.
+
+No timing is asserted: this machine is shared and its timings say nothing about correctness.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+SECTIONS = (
+    "environment",
+    "layers",
+    "per_step",
+    "solvers",
+    "peers",
+    "scaling",
+    "blas_threads",
+    "memory",
+    "e2e",
+    "sweeps",
+    "targets",
+)
+# Sections whose every leaf must be a finite number (or a string/bool label).
+NUMERIC = ("layers", "per_step", "solvers", "scaling", "memory", "e2e")
+
+
+def _leaves(obj, path=""):
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from _leaves(v, f"{path}.{k}")
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            yield from _leaves(v, f"{path}[{i}]")
+    else:
+        yield path, obj
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("bench")
+    out, docs = tmp / "bench-quick.json", tmp / "performance.md"
+    proc = subprocess.run(
+        [sys.executable, "-m", "benchmarks.run", "--quick", "--out", str(out), "--docs", str(docs)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(out.read_text()), docs.read_text()
+
+
+def test_every_section_present(quick):
+    doc, _ = quick
+    assert doc["quick"] is True
+    for name in SECTIONS:
+        assert name in doc, name
+
+
+@pytest.mark.parametrize("section", NUMERIC)
+def test_numeric_sections_are_finite(quick, section):
+    doc, _ = quick
+    leaves = list(_leaves(doc[section]))
+    numbers = [v for _, v in leaves if isinstance(v, int | float) and not isinstance(v, bool)]
+    assert numbers, f"{section} has no numbers"
+    for path, v in leaves:
+        assert v is not None, f"{section}{path} is missing (non-finite)"
+        if isinstance(v, float):
+            assert math.isfinite(v), f"{section}{path} = {v}"
+
+
+def test_key_numbers(quick):
+    doc, _ = quick
+    for scen in ("paper_step", "paper_circle"):
+        L = doc["layers"][scen]
+        for layer in ("bare", "plant", "loop_zero", "impc", "dob_mpc", "impc+record"):
+            assert L[layer]["wall_s"] > 0 and L[layer]["ratio_to_bare"] > 0
+        for key in ("impc", "dob_mpc"):
+            s = doc["per_step"][scen][key]
+            assert s["n"] > 0 and 0 < s["p50_us"] <= s["p99_us"] <= s["max_us"]
+    var = doc["solvers"]["variants"]
+    assert {"daqp", "osqp", "daqp no-shortcut", "daqp no-split"} <= set(var)
+    # The quick scenario moves the steps early so that the constrained paths run.
+    assert var["daqp"]["solver_step_fraction"] > 0
+    assert var["daqp"]["max_abs_diff_vs_daqp_N"] == 0.0  # the replay reproduces the run
+    assert doc["solvers"]["solver_only"]["daqp (split, n=100 per block)"]["steps"] > 0
+    assert [r["N"] for r in doc["scaling"]["rows"]] == [10, 20]
+    assert set(doc["memory"]) == {"impc", "impc+record", "dob_mpc", "dob_mpc+record"}
+    assert doc["memory"]["impc+record"]["rrd_bytes"] > 0
+    assert "trms run" in doc["e2e"]["wall_s"]
+    assert "impc.rrd" in doc["e2e"]["outputs"]
+    assert "skipped" in doc["peers"]  # quick mode runs no peers
+
+
+def test_targets_rows(quick):
+    doc, _ = quick
+    rows = doc["targets"]
+    assert len(rows) >= 10
+    for r in rows:
+        if r["measured"] is None:
+            assert r["met"] is None and r["bound"]  # says why it was not measured
+        else:
+            assert math.isfinite(r["measured"]) and isinstance(r["met"], bool)
+
+
+def test_docs_blocks_written(quick):
+    from benchmarks.report import BLOCKS
+
+    _, text = quick
+    for name in BLOCKS:
+        assert f"<!-- BEGIN GENERATED: {name} (" in text
+        assert f"<!-- END GENERATED: {name} -->" in text
+
+
+def test_stats_helpers():
+    from benchmarks.common import median_of, per_step_stats
+
+    s = per_step_stats(np.array([2e-3, 1e-6, 2e-6, 3e-6]))
+    assert s["n"] == 4 and s["misses"] == 1 and s["misses_after_first"] == 0
+    assert s["max_after_first_us"] == pytest.approx(3.0)
+    m = median_of([{"p50_us": 1.0, "max_after_first_us": 5.0, "misses_after_first": 1}] * 2)
+    assert m["p50_us"] == 1.0 and m["worst_max_after_first_us"] == 5.0
+    assert m["total_misses_after_first"] == 2 and m["repeats"] == 2
+
+
+def test_peers_agree_on_a_tiny_problem():
+    """With the bench extra installed: the cvxpy and do-mpc formulations match the IMPC."""
+    pytest.importorskip("cvxpy")
+    pytest.importorskip("do_mpc")
+    from benchmarks.common import QUICK, load
+    from benchmarks.peers import CVXPY_BACKENDS, CvxpyIMPC, DoMpcIMPC
+    from benchmarks.solvers import make_impc, reference_run, replay
+
+    exp = load(
+        "paper_step",
+        [*QUICK.scenarios["paper_step"], "controllers.impc.parameters.horizon_steps=10"],
+    )
+    traj = reference_run(exp)
+    res = replay(make_impc(exp), traj)
+    idx = np.flatnonzero(res["shortcut"] == 0)[:5]  # constrained steps
+    assert len(idx)
+    cvx = CvxpyIMPC(exp, "CLARABEL", CVXPY_BACKENDS["CLARABEL"][-1])
+    dmp = DoMpcIMPC(exp, 1e-10)
+    for j in idx:
+        assert np.abs(cvx.solve(res["theta"][j]) - res["u"][j]).max() <= 1e-6
+        assert np.abs(dmp.solve(res["theta"][j], traj.y[j, :4]) - res["u"][j]).max() <= 1e-6
