@@ -179,7 +179,15 @@ def main(argv: list[str] | None = None) -> dict:
     )
     ap.add_argument("--docs", type=Path, default=ROOT / "docs" / "sweeps.md")
     ap.add_argument("--no-docs", action="store_true", help="do not rewrite the docs table")
+    ap.add_argument(
+        "--from-json",
+        type=Path,
+        help="re-render a saved result (e.g. one measured on a quiet machine) without measuring",
+    )
     args = ap.parse_args(argv)
+    if args.from_json is not None:
+        doc = json.loads(args.from_json.read_text())
+        return publish(doc, args)
 
     from trms_sim.sweep import load_sweep
 
@@ -235,8 +243,14 @@ def main(argv: list[str] | None = None) -> dict:
             "cpu_hours": N_STUDY * cpu_per_run / 3600,
         },
     }
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(doc, indent=2) + "\n")
+    return publish(doc, args)
+
+
+def publish(doc: dict, args: argparse.Namespace) -> dict:
+    """Write the result JSON, print the Markdown table and put it in the docs."""
+    if args.from_json is None or args.from_json.resolve() != args.json.resolve():
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(doc, indent=2) + "\n")
     table = markdown(doc)
     print(table)
     if not args.no_docs:
@@ -297,6 +311,8 @@ def markdown(doc: dict) -> str:
         + " (the machine is shared; a run's wall time above its CPU time is time it waited "
         "for a core).",
     ]
+    if doc.get("note"):
+        lines += ["", f"Note: {doc['note']}"]
     return "\n".join(lines)
 
 
