@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from controllers.base import Controller, make
 from trms_sim import __version__
@@ -110,33 +111,41 @@ def run_controller(
     progress: Callable[[int, int], None] | None = None,
     config_toml: str = "",
 ) -> Trajectory:
-    """Run one controller of an experiment through :func:`run_closed_loop`."""
-    plant = build_plant(exp, base_dir)
-    controller = build_controller(exp, cc)
-    run = exp.run
-    x0 = np.array([*exp.plant.initial_angles_rad, *exp.plant.initial_rates_rad_s])
-    meta = {
-        "experiment": exp.name,
-        "description": exp.description,
-        "controller": cc.name,
-        "controller_type": cc.type,
-        "seed": run.seed,
-        "version": __version__,
-        "config_toml": config_toml,
-    }
-    return run_closed_loop(
-        plant,
-        controller,
-        build_references(exp, base_dir),
-        run.duration_s,
-        control_period_steps=exp.control_period_steps,
-        x0=x0,
-        limits=DivergenceLimits(run.max_abs_x1_rad, run.max_abs_x2_rad, run.max_abs_rate_rad_s),
-        recorder=recorder,
-        chunk_s=exp.recording.chunk_s,
-        progress=progress,
-        meta=meta,
-    )
+    """Run one controller of an experiment through :func:`run_closed_loop`.
+
+    Everything, the controller's construction included, runs with one BLAS thread: a
+    multi-threaded BLAS sums in another order, so a run's floats would depend on the process
+    it ran in (a Dask worker has one thread), and threads only add latency on matrices this
+    small.
+    """
+    with threadpool_limits(limits=1, user_api="blas"):
+        plant = build_plant(exp, base_dir)
+        controller = build_controller(exp, cc)
+        run = exp.run
+        x0 = np.array([*exp.plant.initial_angles_rad, *exp.plant.initial_rates_rad_s])
+        meta = {
+            "experiment": exp.name,
+            "description": exp.description,
+            "controller": cc.name,
+            "controller_type": cc.type,
+            "seed": run.seed,
+            "version": __version__,
+            "config_toml": config_toml,
+        }
+        limits = DivergenceLimits(run.max_abs_x1_rad, run.max_abs_x2_rad, run.max_abs_rate_rad_s)
+        return run_closed_loop(
+            plant,
+            controller,
+            build_references(exp, base_dir),
+            run.duration_s,
+            control_period_steps=exp.control_period_steps,
+            x0=x0,
+            limits=limits,
+            recorder=recorder,
+            chunk_s=exp.recording.chunk_s,
+            progress=progress,
+            meta=meta,
+        )
 
 
 def check_buildable(exp: Experiment, base_dir: Path, source: str) -> None:

@@ -23,7 +23,6 @@ import tempfile
 import time
 import tomllib
 import traceback
-import typing
 import zlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -35,7 +34,14 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from trms_sim import __version__
-from trms_sim.config import ConfigError, apply_overrides, dump_toml, load_experiment, read_toml
+from trms_sim.config import (
+    ConfigError,
+    _model_in,
+    apply_overrides,
+    dump_toml,
+    load_experiment,
+    read_toml,
+)
 
 __all__ = [
     "VarySpec",
@@ -240,16 +246,6 @@ def _allowed_keys(loc: Sequence[Any]) -> list[str]:
     if not hasattr(model, "model_fields"):
         return []
     return [f.alias or n for n, f in model.model_fields.items()]
-
-
-def _model_in(ann: Any) -> Any:
-    if isinstance(ann, type) and issubclass(ann, BaseModel):
-        return ann
-    for arg in typing.get_args(ann):
-        found = _model_in(arg)
-        if found is not None:
-            return found
-    return None
 
 
 def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>") -> SweepConfig:
@@ -535,53 +531,6 @@ def load_sweep(path: str | Path, overrides: Sequence[str] = (), limit: int | Non
 
 
 # ---------------------------------------------------------------------------- one run
-_BLAS_PREFIXES = ("openblas", "scipy_openblas")
-_BLAS_SUFFIXES = ("", "64_")
-
-
-def _openblas_thread_controls() -> list[tuple[Any, Any]]:
-    """(get, set) of the thread count of every OpenBLAS loaded in this process (Linux)."""
-    import ctypes
-
-    try:
-        maps = Path("/proc/self/maps").read_text().splitlines()
-    except OSError:
-        return []  # not Linux: nothing found, nothing pinned
-    paths = sorted({ln.split()[-1] for ln in maps if "openblas" in ln.rsplit("/", 1)[-1]})
-    controls = []
-    for path in paths:
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for pre, suf in product(_BLAS_PREFIXES, _BLAS_SUFFIXES):
-            get = getattr(lib, f"{pre}_get_num_threads{suf}", None)
-            put = getattr(lib, f"{pre}_set_num_threads{suf}", None)
-            if get is not None and put is not None:
-                controls.append((get, put))
-                break
-    return controls
-
-
-class _SingleThreadBlas:
-    """Run a block with one OpenBLAS thread, restoring the previous counts after.
-
-    Why: a multi-threaded BLAS sums in a different order, so a run's floats would depend on
-    the thread count of the process it ran in. Dask workers already get one thread (the
-    nanny's environment); this makes an in-process run bit-identical to a worker's.
-    """
-
-    def __enter__(self) -> _SingleThreadBlas:
-        self.saved = [(get(), put) for get, put in _openblas_thread_controls()]
-        for _, put in self.saved:
-            put(1)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for n, put in self.saved:
-            put(n)
-
-
 def _spec_dict(run: RunSpec, sweep_name: str, record: bool) -> dict[str, Any]:
     return {
         "run_id": run.run_id,
@@ -641,14 +590,14 @@ def run_one(spec: Mapping[str, Any]) -> dict[str, Any]:
                 recording_name=f"{spec['sweep']}/{spec['run_id']}/{cc.name}",
                 rig_rate_hz=exp.recording.rig_rate_hz,
             )
-        with _SingleThreadBlas():
-            traj = run_controller(
-                exp,
-                cc,
-                base_dir=Path(spec["base_dir"]),
-                recorder=recorder,
-                config_toml=spec["config_toml"],
-            )
+        # run_controller pins BLAS to one thread, so a worker's floats equal an in-process run's.
+        traj = run_controller(
+            exp,
+            cc,
+            base_dir=Path(spec["base_dir"]),
+            recorder=recorder,
+            config_toml=spec["config_toml"],
+        )
         lim = nominal_model(TABLE1)
         rec.update(status=traj.status, error=traj.failure)
         rec["metrics"] = metrics(traj, lim.u_min, lim.u_max)
