@@ -95,6 +95,7 @@ class CvxpyIMPC:
         self.problem = cp.Problem(cp.Minimize(cost), cons)
         assert self.problem.is_dcp(dpp=True)
         self.solver = getattr(cp, solver)
+        self._error = cp.error.SolverError
         self.options = options
         self.statuses: dict[str, int] = {}
 
@@ -104,11 +105,61 @@ class CvxpyIMPC:
         self.r.value = r
         self.xm0.value = np.concatenate([dx, y])
         self.u_prev.value = u_prev
-        self.problem.solve(solver=self.solver, warm_start=True, **self.options)
-        st = self.problem.status
+        try:
+            self.problem.solve(solver=self.solver, warm_start=True, **self.options)
+            st = self.problem.status
+        except self._error:  # cvxpy raises when the solver itself gives up
+            st = "solver_error"
         self.statuses[st] = self.statuses.get(st, 0) + 1
+        if st == "solver_error":
+            return np.full(2, np.nan)
         du = self.du.value
         return np.full(2, np.nan) if du is None else u_prev + du[0]
+
+    def report(self) -> dict[str, Any]:
+        """Return the solver statuses seen (cvxpy's status strings, counted)."""
+        return {"statuses": dict(self.statuses)}
+
+
+class CvxpyCondensedIMPC:
+    """Our condensed QP itself in cvxpy: 0.5 Uᵀ H U + fᵀ U, lb <= U <= ub, f a Parameter.
+
+    Not how a user would write the IMPC, but the exact QP our DAQP backend solves (same H,
+    same f = F θ, unsplit), so it separates cvxpy's and the solver's cost from the
+    formulation's conditioning.
+    """
+
+    def __init__(self, exp, solver: str, options: dict[str, Any]) -> None:
+        import cvxpy as cp
+
+        from benchmarks.solvers import make_impc
+
+        qp = make_impc(exp).qp
+        self.F = qp.F_theta
+        self.m = qp.m
+        self.U = cp.Variable(qp.H.shape[0])
+        self.f = cp.Parameter(qp.H.shape[0])
+        cost = 0.5 * cp.quad_form(self.U, cp.psd_wrap(qp.H)) + self.f @ self.U
+        self.problem = cp.Problem(cp.Minimize(cost), [self.U >= qp.lb, self.U <= qp.ub])
+        assert self.problem.is_dcp(dpp=True)
+        self.solver = getattr(cp, solver)
+        self._error = cp.error.SolverError
+        self.options = options
+        self.statuses: dict[str, int] = {}
+
+    def solve(self, theta: np.ndarray) -> np.ndarray:
+        """Set f = F θ, solve (warm-started), return the first move U[0:m]."""
+        self.f.value = self.F @ theta
+        try:
+            self.problem.solve(solver=self.solver, warm_start=True, **self.options)
+            st = self.problem.status
+        except self._error:  # cvxpy raises when the solver itself gives up
+            st = "solver_error"
+        self.statuses[st] = self.statuses.get(st, 0) + 1
+        if st == "solver_error":
+            return np.full(2, np.nan)
+        U = self.U.value
+        return np.full(self.m, np.nan) if U is None else U[: self.m].copy()
 
     def report(self) -> dict[str, Any]:
         """Return the solver statuses seen (cvxpy's status strings, counted)."""
@@ -237,18 +288,25 @@ def _compare(name: str, u: np.ndarray, ts: np.ndarray, data, idx, extra) -> dict
 
 def _osqp(eps: float) -> dict[str, Any]:
     # Polishing recovers the active set; the answer is then exact to round-off when it works.
-    return {"eps_abs": eps, "eps_rel": eps, "polishing": True, "max_iter": 100000}
+    # max_iter is OSQP's default (and our backend's): on the states where ADMM stalls on this
+    # formulation, more iterations (tried up to 1e5), tighter or looser eps, rho and scaling
+    # changes did not make it converge; they only made each such step cost seconds.
+    return {"eps_abs": eps, "eps_rel": eps, "polishing": True, "max_iter": 4000}
 
 
 def _clarabel(tol: float) -> dict[str, Any]:
     return {"tol_gap_abs": tol, "tol_gap_rel": tol, "tol_feas": tol}
 
 
-CVXPY_BACKENDS: dict[str, list[dict[str, Any]]] = {
-    "OSQP": [_osqp(1e-6), _osqp(1e-8), _osqp(1e-10)],
-    "CLARABEL": [_clarabel(1e-8), _clarabel(1e-10)],  # 1e-8: Clarabel's defaults
+CVXPY_SETTINGS: dict[tuple[str, str], list[dict[str, Any]]] = {
+    # Wang's model: OSQP's stalls do not depend on eps (see ``_osqp``); Clarabel at 1e-10
+    # hits its iteration limit on it, so only Clarabel's defaults (1e-8) are tried.
+    ("Wang model", "OSQP"): [_osqp(1e-6)],
+    ("Wang model", "CLARABEL"): [_clarabel(1e-8)],
+    ("condensed", "OSQP"): [_osqp(1e-6), _osqp(1e-8), _osqp(1e-10)],
+    ("condensed", "CLARABEL"): [_clarabel(1e-8), _clarabel(1e-10)],
 }
-"""Each cvxpy backend's settings candidates, loosest first (the loosest that agrees is used)."""
+"""Each cvxpy peer's settings candidates, loosest first (the loosest that agrees is used)."""
 IPOPT_TOLS = (1e-8, 1e-10)
 """do-mpc's IPOPT ``tol`` candidates, loosest first."""
 
@@ -309,10 +367,12 @@ def run_peers(data: dict[str, Any], settings: Settings, log) -> dict[str, Any]:
     except ImportError as exc:
         out["blocked"]["cvxpy"] = f"cannot import cvxpy ({exc}); install the bench extra"
     else:
-        for backend, cands in CVXPY_BACKENDS.items():
+        classes = {"Wang model": CvxpyIMPC, "condensed": CvxpyCondensedIMPC}
+        for (form, backend), cands in CVXPY_SETTINGS.items():
+            cls = classes[form]
             peers.append((
-                f"cvxpy + {backend}",
-                lambda opts, b=backend: CvxpyIMPC(exp, b, opts),
+                f"cvxpy ({form}) + {backend}",
+                lambda opts, b=backend, c=cls: c(exp, b, opts),
                 lambda peer, j: peer.solve(theta[j]),
                 cands,
             ))  # fmt: skip

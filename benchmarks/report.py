@@ -305,6 +305,23 @@ def peers_block(doc: dict[str, Any]) -> str:
         + "; ".join(f"{k}: {v['steps']} steps, {v['first']}…{v['last']}" for k, v in smp.items())
         + "."
     )
+    seen = set()
+    for r in p["results"]:
+        if r["peer"] in seen:
+            continue
+        seen.add(r["peer"])
+        trials = "; ".join(
+            f"{t['settings']}: {t['max_abs_diff_N']:.1e} N" for t in r.get("calibration", [])
+        )
+        status = ", ".join(
+            f"{x['sample']}: {x.get('statuses') or ('IPOPT failures ' + str(x.get('failures')))}"
+            for x in p["results"]
+            if x["peer"] == r["peer"]
+        )
+        lines.append(
+            f"{r['peer']}: settings tried, loosest first (max |u − u_ours| over both samples): "
+            f"{trials}. Solver outcomes: {status}."
+        )
     for name, why in p.get("blocked", {}).items():
         lines.append(f"**Blocked: {name}** — {why}.")
     return "\n\n".join(lines) + "\n\n" + caption(doc, peers=True)
@@ -472,9 +489,82 @@ def sweeps_block(doc: dict[str, Any]) -> str:
     )
 
 
+def findings_block(doc: dict[str, Any]) -> str:
+    """Return the headline facts of the run as sentences (every number from the results)."""
+    out = []
+    ps, L = doc["per_step"], doc["layers"]
+    for scen in ps:
+        i, d = ps[scen].get("impc", {}), ps[scen].get("dob_mpc", {})
+        if i.get("n"):
+            out.append(
+                f"{scen}: the IMPC takes {i['p50_us']:.1f} µs per step at the median and "
+                f"{i['p99_us']:.0f} µs at p99; {i.get('shortcut_fraction', 0):.0%} of its steps "
+                f"need no solver call. The DOB-MPC: {d.get('p50_us', 0):.1f} / "
+                f"{d.get('p99_us', 0):.1f} µs. A whole run costs "
+                f"{L[scen]['impc']['ratio_to_bare']:.1f}× (IMPC) and "
+                f"{L[scen]['dob_mpc']['ratio_to_bare']:.1f}× (DOB-MPC) the bare MuJoCo "
+                f"loop, {L[scen]['impc']['real_time_factor']:.0f}× and "
+                f"{L[scen]['dob_mpc']['real_time_factor']:.0f}× faster than real time."
+            )
+    v = doc["solvers"]["variants"]
+    so = doc["solvers"]["solver_only"].get("daqp (split, n=100 per block)", {})
+    if "daqp" in v and "osqp" in v and v["daqp"]["solver_steps"].get("p50_us"):
+        ratio = v["osqp"]["solver_steps"]["p50_us"] / v["daqp"]["solver_steps"]["p50_us"]
+        out.append(
+            f"On the steps that call a solver, OSQP (at the tolerance that matches DAQP's first "
+            f"moves) takes {ratio:.0f}× DAQP's time at the median "
+            f"({v['osqp']['solver_steps']['p50_us']:.0f} vs "
+            f"{v['daqp']['solver_steps']['p50_us']:.0f} µs) and falls back on "
+            f"{v['osqp']['fallbacks']} steps (section 3 has what the shortcut and the split "
+            "save)."
+        )
+    if so.get("steps"):
+        out.append(
+            f"On a DAQP step, DAQP itself accounts for {so['solver_share_of_time']:.0%} of the "
+            f"time (p50 {so['solver_p50_us']:.0f} µs); the rest of the step "
+            f"(p50 {so['rest_p50_us']:.0f} µs, p99 {so['rest_p99_us']:.0f} µs) is the IMPC's own "
+            "Python and numpy around the solver."
+        )
+    peers = doc["peers"].get("results", [])
+    for r in peers:
+        if r.get("sample") != "spread":
+            continue
+        agree = "agree" if r["agrees"] else "do NOT agree"
+        out.append(
+            f"{r['peer']}: {r['peer_stats']['p50_us'] / 1000:.2f} ms per step at the median, "
+            f"{r['ratio_p50']:.0f}× ours on the same steps; first moves {agree} with ours "
+            f"(max difference {r['max_abs_diff_N']:.1e} N)."
+        )
+    rec = L.get("paper_step", {})
+    if "impc+record" in rec:
+        out.append(
+            "Recording the step scenario adds "
+            f"{rec['impc+record']['wall_s'] - rec['impc']['wall_s']:.2f} s (IMPC) and "
+            f"{rec['dob_mpc+record']['wall_s'] - rec['dob_mpc']['wall_s']:.2f} s (DOB-MPC) of "
+            "wall time to a run."
+        )
+    b = doc.get("blas_threads", {})
+    if "1" in b:
+        i1, i2 = b["1"]["impc"], b["default"]["impc"]
+        out.append(
+            f"BLAS at 1 thread vs {b['default_threads']}: IMPC p50 {i1['p50_us']:.1f} vs "
+            f"{i2['p50_us']:.1f} µs, p99 {i1['p99_us']:.0f} vs {i2['p99_us']:.0f} µs, calls over "
+            f"1 ms {i1.get('total_misses_after_first', 0)} vs "
+            f"{i2.get('total_misses_after_first', 0)} (all repeats)."
+        )
+    e = doc.get("e2e", {}).get("wall_s", {})
+    if e:
+        out.append(
+            f"`{doc['e2e']['command']}` takes {e['trms run']:.2f} s, of which "
+            f"{e['imports of a run']:.2f} s is importing what a run needs."
+        )
+    return "**Headlines of this run.**\n\n" + "\n".join(f"- {x}" for x in out)
+
+
 BLOCKS = {
     "perf-environment": environment_block,
     "perf-targets": targets_block,
+    "perf-findings": findings_block,
     "perf-per-step": per_step_block,
     "perf-layers": layers_block,
     "perf-solvers": solvers_block,

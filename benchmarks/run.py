@@ -22,6 +22,7 @@ import json
 import os
 import sys
 import time
+import traceback
 from pathlib import Path
 from typing import Any
 
@@ -88,18 +89,32 @@ def run_all(settings: Settings, blas: int | None, command: str, log=_log) -> dic
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
 
-    def section(name: str, fn):
+    failed: dict[str, str] = {}
+
+    def section(name: str, fn, default: Any = None):
+        # One failing section (a peer library, a subprocess) must not lose the others' minutes
+        # of measurements: it is recorded, the run goes on, and main() exits non-zero.
         t0 = time.perf_counter()
         log(f"section {name} ...")
-        out = fn()
+        try:
+            out = fn()
+        except Exception:  # noqa: BLE001
+            failed[name] = traceback.format_exc()
+            log(f"section {name} FAILED:\n{failed[name]}")
+            out = {"error": failed[name].strip().splitlines()[-1]} if default is None else default
         timings[name] = time.perf_counter() - t0
         log(f"section {name}: {timings[name]:.1f} s")
         return out
 
     with blas_threads(blas), quiet_stdout():
-        doc.update(section("layers", lambda: run_layers(settings, log)))
-        doc["solvers"], data = section("solvers", lambda: run_solvers(settings, log))
-        doc["peers"] = section("peers", lambda: run_peers(data, settings, log))
+        doc.update(section("layers", lambda: run_layers(settings, log), {}))
+        doc["solvers"], data = section(
+            "solvers", lambda: run_solvers(settings, log), ({"error": "failed"}, None)
+        )
+        if data is None:
+            doc["peers"] = {"skipped": "the solver section failed: no reference replay"}
+        else:
+            doc["peers"] = section("peers", lambda: run_peers(data, settings, log))
         doc["scaling"] = section("scaling", lambda: run_scaling(settings, log))
     doc["blas_threads"] = section(
         "blas", lambda: run_blas_check(settings, default_threads if pools else None, log)
@@ -107,7 +122,8 @@ def run_all(settings: Settings, blas: int | None, command: str, log=_log) -> dic
     doc["memory"] = section("memory", lambda: run_memory(settings, log))
     doc["e2e"] = section("e2e", lambda: run_e2e(settings, log))
     doc["sweeps"] = _sweep_results()
-    doc["targets"] = evaluate(doc)
+    doc["targets"] = section("targets", lambda: evaluate(doc), [])
+    doc["failed_sections"] = failed
     env["load_average_end"] = list(os.getloadavg())
     env["section_seconds"] = timings
     env["total_seconds"] = time.perf_counter() - t_all
@@ -123,11 +139,23 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--repeats", type=int, default=None, help="override the repeats")
     ap.add_argument("--no-peers", action="store_true", help="skip cvxpy and do-mpc")
     ap.add_argument(
+        "--from-json",
+        type=Path,
+        default=None,
+        help="measure nothing: rewrite --docs from this results file",
+    )
+    ap.add_argument(
         "--blas-threads",
         default="1",
         help="BLAS threads for the timed sections: a number, or 'default' (no limit)",
     )
     args = ap.parse_args(argv)
+    if args.from_json is not None:
+        from benchmarks.report import write_docs
+
+        doc = json.loads(args.from_json.read_text())
+        write_docs(doc, args.docs or ROOT / "docs" / "performance.md")
+        return doc
     settings = QUICK if args.quick else FULL
     if args.repeats is not None or args.no_peers:
         from dataclasses import replace
@@ -143,6 +171,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
     _log(f"wrote {args.out}")
+    if doc["failed_sections"]:
+        _log(f"sections failed: {', '.join(doc['failed_sections'])}; the docs are left as they are")
+        raise SystemExit(1)
     if args.docs is not None:
         from benchmarks.report import write_docs
 

@@ -103,24 +103,33 @@ def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:
             rows.append(_row(f"DOB-MPC p99 per step ({scen})", 15, st.get("p99_us"), "µs", "max"))
     peers = _get(doc, "peers", "results") or []
     window = {r["peer"]: r for r in peers if r.get("sample") == "window"}
-    for prefix, limit in (("cvxpy", 100), ("do-mpc", 500)):
+    cond = [r for r in peers if "condensed" in r["peer"] and r.get("sample") == "spread"]
+    for prefix, limit in (("cvxpy (Wang model)", 100), ("do-mpc", 500)):
         res = [r for r in peers if r["peer"].startswith(prefix) and r.get("sample") == "spread"]
         if not res:
             reason = _get(doc, "peers", "skipped") or "; ".join(
                 f"{k}: {v}"
                 for k, v in (_get(doc, "peers", "blocked") or {}).items()
-                if k.startswith(prefix)
+                if k.startswith(prefix.split(" ")[0])
             )
             rows.append(_row(f"faster per step than {prefix} (×)", limit, None, "×", "min", reason))
             continue
-        best = min(res, key=lambda r: r["ratio_p50"])  # the fastest backend of that peer
+        # The fastest backend of that peer among those whose answers agree with ours (a fast
+        # wrong answer is no yardstick); all of them if none agrees.
+        agreeing = [r for r in res if r["agrees"]] or res
+        best = min(agreeing, key=lambda r: r["ratio_p50"])
         w = window.get(best["peer"])
         note = f"vs {best['peer']}, median per step on the run-wide sample (chunks over the run)"
+        if not best["agrees"]:
+            note += f" (its first moves do NOT agree: max {best['max_abs_diff_N']:.1e} N)"
         if w:
             note += (
                 f"; on the constrained window ({w['solver_step_fraction_ours']:.0%} DAQP steps) "
                 f"{w['ratio_p50']:.0f}×"
             )
+        if prefix.startswith("cvxpy") and cond:
+            c = min(cond, key=lambda r: r["ratio_p50"])
+            note += f"; our condensed QP in cvxpy ({c['peer']}): {c['ratio_p50']:.0f}×"
         rows.append(
             _row(f"faster per step than {prefix} (×)", limit, best["ratio_p50"], "×", "min", note)
         )

@@ -62,6 +62,7 @@ def quick(tmp_path_factory):
 def test_every_section_present(quick):
     doc, _ = quick
     assert doc["quick"] is True
+    assert doc["failed_sections"] == {}
     for name in SECTIONS:
         assert name in doc, name
 
@@ -137,7 +138,7 @@ def test_peers_agree_on_a_tiny_problem():
     pytest.importorskip("cvxpy")
     pytest.importorskip("do_mpc")
     from benchmarks.common import QUICK, load
-    from benchmarks.peers import CVXPY_BACKENDS, CvxpyIMPC, DoMpcIMPC
+    from benchmarks.peers import CvxpyIMPC, DoMpcIMPC, _clarabel
     from benchmarks.solvers import make_impc, reference_run, replay
 
     exp = load(
@@ -148,7 +149,7 @@ def test_peers_agree_on_a_tiny_problem():
     res = replay(make_impc(exp), traj)
     idx = np.flatnonzero(res["shortcut"] == 0)[:5]  # constrained steps
     assert len(idx)
-    cvx = CvxpyIMPC(exp, "CLARABEL", CVXPY_BACKENDS["CLARABEL"][-1])
+    cvx = CvxpyIMPC(exp, "CLARABEL", _clarabel(1e-10))
     dmp = DoMpcIMPC(exp, 1e-10)
     for j in idx:
         assert np.abs(cvx.solve(res["theta"][j]) - res["u"][j]).max() <= 1e-6
