@@ -17,7 +17,9 @@ are lifted; the physics costs the same per step either way (no contacts, no join
 
 from __future__ import annotations
 
+import gc
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -219,4 +221,62 @@ def run_blas_check(settings: Settings, default_threads: int | None, log) -> dict
                     raw[label][key].append({**res["stats"], "wall_s": res["wall_s"]})
     for label in raw:
         out[label] = {k: median_of(v) for k, v in raw[label].items()}
+    return out
+
+
+class _GCPauses:
+    """Record the duration of every garbage collection (``gc.callbacks``), by generation."""
+
+    def __init__(self) -> None:
+        self.pauses: list[tuple[int, float]] = []
+        self._t0 = 0.0
+
+    def __call__(self, phase: str, info: dict[str, Any]) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+        else:
+            self.pauses.append((int(info["generation"]), time.perf_counter() - self._t0))
+
+    def summary(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for gen in (0, 1, 2):
+            d = [t for g, t in self.pauses if g == gen]
+            out[f"gen{gen}"] = {
+                "count": len(d),
+                "max_us": max(d) * 1e6 if d else 0.0,
+                "total_ms": sum(d) * 1e3,
+            }
+        return out
+
+
+def run_gc_check(settings: Settings, log) -> dict[str, Any]:
+    """Per-step compute on the step scenario with Python's garbage collector on and off.
+
+    A collection that starts inside ``controller.step`` is charged to that step; a full
+    (generation 2) collection of this process's heap (numpy, MuJoCo, pydantic, Rerun...) can
+    take milliseconds. Repeats alternate between the modes; the pauses of every collection in
+    the "on" runs (set-up included) are recorded beside.
+    """
+    exp = load("paper_step", settings.scenarios["paper_step"])
+    modes = ("on", "off")
+    raw: dict[str, dict[str, list]] = {m: {k: [] for k in CONTROLLERS} for m in modes}
+    pauses = _GCPauses()
+    for rep in range(settings.repeats):
+        log(f"GC check, repeat {rep + 1}/{settings.repeats}")
+        for mode in modes:
+            for key in CONTROLLERS:
+                gc.collect()
+                if mode == "off":
+                    gc.disable()
+                else:
+                    gc.callbacks.append(pauses)
+                try:
+                    res = _controller_run(exp, key, None)
+                finally:
+                    gc.enable()
+                    if pauses in gc.callbacks:
+                        gc.callbacks.remove(pauses)
+                raw[mode][key].append({**res["stats"], "wall_s": res["wall_s"]})
+    out: dict[str, Any] = {m: {k: median_of(v) for k, v in raw[m].items()} for m in modes}
+    out["pauses_gc_on"] = pauses.summary()
     return out

@@ -110,7 +110,7 @@ def per_step_block(doc: dict[str, Any]) -> str:
                 (
                     scen,
                     key,
-                    s["n"],
+                    _f(s["n"], "{:.0f}"),
                     _f(s["p50_us"]),
                     _f(s["p90_us"]),
                     _f(s["p99_us"]),
@@ -302,7 +302,12 @@ def peers_block(doc: dict[str, Any]) -> str:
     smp = p["samples"]
     lines.append(
         "Samples (control-call indices of the reference run): "
-        + "; ".join(f"{k}: {v['steps']} steps, {v['first']}…{v['last']}" for k, v in smp.items())
+        + "; ".join(
+            f"{k}: {v['steps']} steps in chunks "
+            + ", ".join(f"{a}…{b}" for a, b in v["chunks"])
+            + f", each after {v['warmup_per_chunk']} untimed warm-up solves"
+            for k, v in smp.items()
+        )
         + "."
     )
     seen = set()
@@ -465,6 +470,35 @@ def blas_block(doc: dict[str, Any]) -> str:
     return markdown_table(head, rows) + "\n\n" + caption(doc)
 
 
+def gc_block(doc: dict[str, Any]) -> str:
+    g = doc.get("gc", {})
+    if "on" not in g:
+        return f"Not measured: {g.get('error', 'no data')}.\n\n" + caption(doc)
+    rows = []
+    for key in ("impc", "dob_mpc"):
+        for mode in ("on", "off"):
+            s = g[mode][key]
+            rows.append(
+                (key, mode, _f(s["p50_us"]), _f(s["p99_us"]), _f(s["max_after_first_us"], "{:.0f}"),
+                 _f(s.get("worst_max_after_first_us"), "{:.0f}"),
+                 s.get("total_misses_after_first", 0), _f(s["wall_s"], "{:.3f}"))
+            )  # fmt: skip
+    head = ["controller", "garbage collector", "p50 [µs]", "p99 [µs]", "max after first [µs]",
+            "worst max after first [µs]", "calls > 1 ms (all repeats)", "run wall [s]"]  # fmt: skip
+    p = g["pauses_gc_on"]
+    pauses = "; ".join(
+        f"generation {i}: {p[f'gen{i}']['count']} collections, longest "
+        f"{p[f'gen{i}']['max_us']:.0f} µs, {p[f'gen{i}']['total_ms']:.1f} ms in all"
+        for i in range(3)
+    )
+    return (
+        markdown_table(head, rows)
+        + f"\n\nCollections during the runs with the collector on (set-up included): {pauses}."
+        + "\n\n"
+        + caption(doc)
+    )
+
+
 def sweeps_block(doc: dict[str, Any]) -> str:
     s = doc["sweeps"]
     if not s.get("available"):
@@ -574,6 +608,7 @@ BLOCKS = {
     "perf-scaling": scaling_block,
     "perf-e2e": e2e_block,
     "perf-blas": blas_block,
+    "perf-gc": gc_block,
     "perf-sweeps": sweeps_block,
 }
 

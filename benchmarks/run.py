@@ -73,7 +73,7 @@ def _sweep_results() -> dict[str, Any]:
 
 def run_all(settings: Settings, blas: int | None, command: str, log=_log) -> dict[str, Any]:
     """Run every section; return the results document (not yet cleaned for JSON)."""
-    from benchmarks.layers import run_blas_check, run_layers
+    from benchmarks.layers import run_blas_check, run_gc_check, run_layers
     from benchmarks.peers import run_peers
     from benchmarks.process import run_e2e, run_memory
     from benchmarks.scaling import run_scaling
@@ -116,6 +116,7 @@ def run_all(settings: Settings, blas: int | None, command: str, log=_log) -> dic
         else:
             doc["peers"] = section("peers", lambda: run_peers(data, settings, log))
         doc["scaling"] = section("scaling", lambda: run_scaling(settings, log))
+        doc["gc"] = section("gc", lambda: run_gc_check(settings, log))
     doc["blas_threads"] = section(
         "blas", lambda: run_blas_check(settings, default_threads if pools else None, log)
     )

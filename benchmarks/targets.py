@@ -55,7 +55,7 @@ def _impc_bound(doc: dict[str, Any]) -> str:
     if not so or not so.get("steps"):
         return ""
     return (
-        f"the tail is the DAQP steps ({(frac or 0):.0%} of the step run): DAQP's own solve "
+        f"the tail is the steps that call DAQP ({(frac or 0):.0%} of paper_step's): DAQP's solve "
         f"p50 {so['solver_p50_us']:.0f} / p99 {so['solver_p99_us']:.0f} µs at n = 100 per "
         f"rotor, the rest of such a step p50 {so['rest_p50_us']:.0f} / p99 "
         f"{so['rest_p99_us']:.0f} µs"
@@ -84,6 +84,16 @@ def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:
         rows.append(_row(f"IMPC median per step ({scen})", 30, st.get("p50_us"), "µs", "max"))
         rows.append(_row(f"IMPC p99 per step ({scen})", 100, st.get("p99_us"), "µs", "max", ib))
         worst = st.get("worst_max_after_first_us")
+        g = _get(doc, "gc", "off", "impc") if scen == "paper_step" else None
+        gc_note = ""
+        if g:
+            p2 = _get(doc, "gc", "pauses_gc_on", "gen2") or {}
+            gc_note = (
+                f"; with the garbage collector off: {g['max_after_first_us']:.0f} µs (median), "
+                f"worst {g['worst_max_after_first_us']:.0f} µs, "
+                f"{g['total_misses_after_first']} calls over 1 ms; the longest full (gen 2) "
+                f"collection {p2.get('max_us', 0):.0f} µs"
+            )
         rows.append(
             _row(
                 f"IMPC max after the first solve ({scen}), median of repeats",
@@ -92,7 +102,7 @@ def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:
                 "µs",
                 "max",
                 f"worst of {st.get('repeats')} repeats {worst:.0f} µs; "
-                f"{st.get('total_misses_after_first', 0)} calls over 1 ms in all repeats"
+                f"{st.get('total_misses_after_first', 0)} calls over 1 ms in all repeats" + gc_note
                 if worst is not None
                 else "",
             )
@@ -103,8 +113,8 @@ def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:
             rows.append(_row(f"DOB-MPC p99 per step ({scen})", 15, st.get("p99_us"), "µs", "max"))
     peers = _get(doc, "peers", "results") or []
     window = {r["peer"]: r for r in peers if r.get("sample") == "window"}
-    cond = [r for r in peers if "condensed" in r["peer"] and r.get("sample") == "spread"]
-    for prefix, limit in (("cvxpy (Wang model)", 100), ("do-mpc", 500)):
+    wang = [r for r in peers if "Wang" in r["peer"] and r.get("sample") == "spread"]
+    for prefix, limit in (("cvxpy", 100), ("do-mpc", 500)):
         res = [r for r in peers if r["peer"].startswith(prefix) and r.get("sample") == "spread"]
         if not res:
             reason = _get(doc, "peers", "skipped") or "; ".join(
@@ -127,9 +137,13 @@ def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:
                 f"; on the constrained window ({w['solver_step_fraction_ours']:.0%} DAQP steps) "
                 f"{w['ratio_p50']:.0f}×"
             )
-        if prefix.startswith("cvxpy") and cond:
-            c = min(cond, key=lambda r: r["ratio_p50"])
-            note += f"; our condensed QP in cvxpy ({c['peer']}): {c['ratio_p50']:.0f}×"
+        if prefix == "cvxpy" and wang:
+            note += "; Wang's model as written by a user: " + ", ".join(
+                f"{r['peer']} {r['ratio_p50']:.0f}× ("
+                + ("agrees" if r["agrees"] else f"does NOT agree, max {r['max_abs_diff_N']:.1e} N")
+                + ")"
+                for r in wang
+            )
         rows.append(
             _row(f"faster per step than {prefix} (×)", limit, best["ratio_p50"], "×", "min", note)
         )

@@ -24,13 +24,14 @@ SECTIONS = (
     "peers",
     "scaling",
     "blas_threads",
+    "gc",
     "memory",
     "e2e",
     "sweeps",
     "targets",
 )
 # Sections whose every leaf must be a finite number (or a string/bool label).
-NUMERIC = ("layers", "per_step", "solvers", "scaling", "memory", "e2e")
+NUMERIC = ("layers", "per_step", "solvers", "scaling", "gc", "memory", "e2e")
 
 
 def _leaves(obj, path=""):
