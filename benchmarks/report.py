@@ -257,7 +257,7 @@ def solver_only_block(doc: dict[str, Any]) -> str:
         "rest of step p50 [µs]",
         "rest of step p99 [µs]",
         "DAQP share of step time",
-        "DAQP µs per iteration (median)",
+        "DAQP µs per iteration (median, call overhead included)",
     ]
     return markdown_table(head, rows) + "\n\n" + caption(doc)
 

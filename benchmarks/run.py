@@ -153,8 +153,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = ap.parse_args(argv)
     if args.from_json is not None:
         from benchmarks.report import write_docs
+        from benchmarks.targets import evaluate
 
         doc = json.loads(args.from_json.read_text())
+        doc["targets"] = evaluate(doc)  # the targets' wording may be newer than the file
         write_docs(doc, args.docs or ROOT / "docs" / "performance.md")
         return doc
     settings = QUICK if args.quick else FULL

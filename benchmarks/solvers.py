@@ -252,6 +252,7 @@ def solver_only(exp: Experiment, traj: Trajectory, settings: Settings, log) -> d
                 continue
             total, solver = res["time_s"][mask], res["solver_s"][mask]
             iters = res["iterations"][mask]
+            w = int(np.argmax(total[1:])) + 1 if len(total) > 1 else 0  # the first call apart
             per_rep.append(
                 {
                     "steps": int(mask.sum()),
@@ -262,6 +263,10 @@ def solver_only(exp: Experiment, traj: Trajectory, settings: Settings, log) -> d
                     "rest_p50_us": float(np.percentile(total - solver, 50) * 1e6),
                     "rest_p99_us": float(np.percentile(total - solver, 99) * 1e6),
                     "solver_share_of_time": float(solver.sum() / total.sum()),
+                    # The slowest solver step after the first: what bounds the max.
+                    "worst_step_us": float(total[w] * 1e6),
+                    "worst_step_solver_us": float(solver[w] * 1e6),
+                    "worst_step_iterations": float(iters[w]),
                     "iterations_p50": float(np.percentile(iters, 50)),
                     "iterations_p99": float(np.percentile(iters, 99)),
                     # The cost of one DAQP iteration (its solves are mostly 1-5 iterations).

@@ -87,12 +87,24 @@ def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:
         g = _get(doc, "gc", "off", "impc") if scen == "paper_step" else None
         gc_note = ""
         if g:
-            p2 = _get(doc, "gc", "pauses_gc_on", "gen2") or {}
+            pauses = _get(doc, "gc", "pauses_gc_on") or {}
+            n_gc = sum(p.get("count", 0) for p in pauses.values())
+            longest = max((p.get("max_us", 0.0) for p in pauses.values()), default=0.0)
             gc_note = (
                 f"; with the garbage collector off: {g['max_after_first_us']:.0f} µs (median), "
-                f"worst {g['worst_max_after_first_us']:.0f} µs, "
-                f"{g['total_misses_after_first']} calls over 1 ms; the longest full (gen 2) "
-                f"collection {p2.get('max_us', 0):.0f} µs"
+                f"worst {g['worst_max_after_first_us']:.0f} µs"
+                + (
+                    f"; {n_gc} collections ran in the GC-on runs, the longest {longest:.0f} µs"
+                    if n_gc
+                    else "; no collection ran at all in the GC-on runs, so the GC is not it"
+                )
+            )
+        so = _get(doc, "solvers", "solver_only", "daqp (split, n=100 per block)")
+        if scen == "paper_step" and so and so.get("worst_step_us") is not None:
+            gc_note += (
+                f"; the slowest DAQP step of the replays (median of repeats) "
+                f"{so['worst_step_us']:.0f} µs, of which DAQP {so['worst_step_solver_us']:.0f} µs "
+                f"in {so['worst_step_iterations']:.0f} iterations"
             )
         rows.append(
             _row(
