@@ -14,7 +14,8 @@ export MUJOCO_GL ?= egl
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	# The bench extra (cvxpy, do-mpc) too: the tests check the peers against the IMPC.
+	$(BIN)/python -m pip install --quiet -e ".[dev,bench]"
 	touch $(STAMP)
 
 lint: $(STAMP)
@@ -45,7 +46,6 @@ docs: $(STAMP)
 	$(BIN)/python -m trms_sim.reproduction
 
 bench: $(STAMP)
-	$(BIN)/python -m pip install --quiet -e ".[dev,bench]"
 	$(BIN)/python -m benchmarks.run --out benchmarks/results.json --docs docs/performance.md
 
 bench-quick: $(STAMP)
