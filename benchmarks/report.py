@@ -571,11 +571,12 @@ def findings_block(doc: dict[str, Any]) -> str:
         )
     rec = L.get("paper_step", {})
     if "impc+record" in rec:
+        dw = {k: rec[f"{k}+record"]["wall_s"] - rec[k]["wall_s"] for k in ("impc", "dob_mpc")}
+        dc = {k: rec[f"{k}+record"]["cpu_s"] - rec[k]["cpu_s"] for k in ("impc", "dob_mpc")}
         out.append(
-            "Recording the step scenario adds "
-            f"{rec['impc+record']['wall_s'] - rec['impc']['wall_s']:.2f} s (IMPC) and "
-            f"{rec['dob_mpc+record']['wall_s'] - rec['dob_mpc']['wall_s']:.2f} s (DOB-MPC) of "
-            "wall time to a run."
+            "Recording the step scenario changes a run's wall time by "
+            f"{dw['impc']:+.2f} s (IMPC) and {dw['dob_mpc']:+.2f} s (DOB-MPC), its CPU time by "
+            f"{dc['impc']:+.2f} s and {dc['dob_mpc']:+.2f} s (medians of the repeats)."
         )
     b = doc.get("blas_threads", {})
     if "1" in b:
