@@ -135,9 +135,7 @@ def test_stats_helpers():
 
 
 def test_peers_agree_on_a_tiny_problem():
-    """With the bench extra installed: the cvxpy and do-mpc formulations match the IMPC."""
-    pytest.importorskip("cvxpy")
-    pytest.importorskip("do_mpc")
+    """The cvxpy and do-mpc formulations match the IMPC (`make .venv` installs the bench extra)."""
     from benchmarks.common import QUICK, load
     from benchmarks.peers import CvxpyIMPC, DoMpcIMPC, _clarabel
     from benchmarks.solvers import make_impc, reference_run, replay
