@@ -62,6 +62,17 @@ def _split_theta(theta: np.ndarray, n: int = 4, p: int = 2):
     return theta[:p], theta[p : p + n], theta[p + n : 2 * p + n], theta[2 * p + n :]
 
 
+def _solve_counted(peer) -> str:
+    """Solve a cvxpy peer's problem warm-started; count and return its status."""
+    try:
+        peer.problem.solve(solver=peer.solver, warm_start=True, **peer.options)
+        st = peer.problem.status
+    except peer._error:  # cvxpy raises when the solver itself gives up
+        st = "solver_error"
+    peer.statuses[st] = peer.statuses.get(st, 0) + 1
+    return st
+
+
 class CvxpyIMPC:
     """Wang's IMPC as a DPP cvxpy problem; ``solve(theta)`` returns the first move [N]."""
 
@@ -105,13 +116,7 @@ class CvxpyIMPC:
         self.r.value = r
         self.xm0.value = np.concatenate([dx, y])
         self.u_prev.value = u_prev
-        try:
-            self.problem.solve(solver=self.solver, warm_start=True, **self.options)
-            st = self.problem.status
-        except self._error:  # cvxpy raises when the solver itself gives up
-            st = "solver_error"
-        self.statuses[st] = self.statuses.get(st, 0) + 1
-        if st == "solver_error":
+        if _solve_counted(self) == "solver_error":
             return np.full(2, np.nan)
         du = self.du.value
         return np.full(2, np.nan) if du is None else u_prev + du[0]
@@ -150,13 +155,7 @@ class CvxpyCondensedIMPC:
     def solve(self, theta: np.ndarray) -> np.ndarray:
         """Set f = F θ, solve (warm-started), return the first move U[0:m]."""
         self.f.value = self.F @ theta
-        try:
-            self.problem.solve(solver=self.solver, warm_start=True, **self.options)
-            st = self.problem.status
-        except self._error:  # cvxpy raises when the solver itself gives up
-            st = "solver_error"
-        self.statuses[st] = self.statuses.get(st, 0) + 1
-        if st == "solver_error":
+        if _solve_counted(self) == "solver_error":
             return np.full(2, np.nan)
         U = self.U.value
         return np.full(self.m, np.nan) if U is None else U[: self.m].copy()
