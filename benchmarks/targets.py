@@ -82,7 +82,9 @@ def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:
         if not st:
             continue
         rows.append(_row(f"IMPC median per step ({scen})", 30, st.get("p50_us"), "µs", "max"))
-        rows.append(_row(f"IMPC p99 per step ({scen})", 100, st.get("p99_us"), "µs", "max", ib))
+        # The solver-only replay runs on paper_step, so its bound is stated on that row only.
+        bound = ib if scen == "paper_step" else ""
+        rows.append(_row(f"IMPC p99 per step ({scen})", 100, st.get("p99_us"), "µs", "max", bound))
         worst = st.get("worst_max_after_first_us")
         g = _get(doc, "gc", "off", "impc") if scen == "paper_step" else None
         gc_note = ""
