@@ -21,6 +21,7 @@ from trms_sim.cli import app
 from trms_sim.config import ConfigError
 from trms_sim.sweep import (
     STATUSES,
+    _spec_dict,
     load_sweep,
     random_values,
     run_one,
@@ -243,20 +244,7 @@ def test_a_sweep_on_two_workers_gives_the_metrics_of_the_same_runs_in_process(tm
     for run in sw.runs:
         rec = json.loads((result.out_dir / "runs" / f"{run.run_id}.json").read_text())
         assert rec["pid"] != os.getpid()  # it ran on a worker
-        local = run_one(
-            {
-                "run_id": run.run_id,
-                "sweep": sw.name,
-                "experiment": run.experiment,
-                "controller": run.controller,
-                "controller_type": run.controller_type,
-                "seed": run.seed,
-                "varied": run.varied,
-                "config_toml": run.config_toml,
-                "base_dir": run.base_dir,
-                "record": False,
-            }
-        )
+        local = run_one(_spec_dict(run, sw.name, record=False))  # the task a worker got
         assert local["status"] == rec["status"] == "ok"
         # Identical to the last bit (through the JSON round trip), wall-clock fields aside.
         local_m = json.loads(json.dumps(local["metrics"]))
