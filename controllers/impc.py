@@ -225,14 +225,16 @@ def condense(
     )
 
 
+# How a block's plan was obtained in the last step (telemetry).
+_SHORTCUT, _SOLVED, _FALLBACK = 0, 1, 2
+
+
 class _Block:
     """One independent sub-QP: a contiguous slice of the permuted decision vector."""
 
     __slots__ = (
         "sl",
         "K",
-        "F",
-        "f",
         "U",
         "U_prev",
         "lb",
@@ -244,13 +246,13 @@ class _Block:
         "solver",
         "runs",
         "warm",
+        "state",
     )
 
     def __init__(
         self,
         sl: slice,
         K: np.ndarray,
-        F: np.ndarray,
         U: np.ndarray,
         U_prev: np.ndarray,
         lb: np.ndarray,
@@ -260,8 +262,6 @@ class _Block:
     ) -> None:
         self.sl = sl
         self.K = np.ascontiguousarray(K)
-        self.F = np.ascontiguousarray(F)
-        self.f = np.zeros(K.shape[0])
         self.U = U  # views into the controller's plan buffers
         self.U_prev = U_prev
         self.lb = lb
@@ -273,14 +273,16 @@ class _Block:
         self.solver = solver
         self.runs = runs  # (start, stop) of each input's run of N values, block-local
         self.warm = False  # the solver's working set is from the previous step
+        self.state = _SHORTCUT  # how the last step got this block's plan
 
     def guess_active(self) -> np.ndarray:
         """Return a guess of the active set for a cold start (+1 upper, −1 lower, 0 none).
 
         Used when the solver's own warm start is stale (the previous step took the shortcut
         or failed). Per input run: saturate the whole run on the side of the first bound that
-        the unconstrained optimum (in ``U``) violates, then keep as active the entries where
-        the cost gradient there pushes against that bound (multiplier of the right sign).
+        the unconstrained optimum U* (in ``U``) violates, then keep as active the entries where
+        the cost gradient there, H (z − U*), pushes against that bound (multiplier of the
+        right sign).
         A run whose unconstrained optimum is within bounds is guessed inactive. The guess
         changes the solver's work, never the optimum.
         """
@@ -295,7 +297,7 @@ class _Block:
                     z[a:b], side[a:b] = ub[a:b], 1.0
                 else:
                     z[a:b], side[a:b] = lb[a:b], -1.0
-        g = self.solver.H @ z + self.f
+        g = self.solver.H @ (z - U)  # = H z + f, since H U* = −f
         # Multiplier λ = −g: an upper bound holds with λ > 0, a lower one with λ < 0.
         return np.where(side * g < 0.0, side, 0.0)
 
@@ -487,7 +489,6 @@ class IMPC(Controller):
                 _Block(
                     sl,
                     self._K[sl],
-                    qp.F_theta[idx],
                     self._U[sl],
                     self._U_prev[sl],
                     lb[sl].copy(),
@@ -497,6 +498,12 @@ class IMPC(Controller):
                 )
             )
             start = stop
+        # One bound for every input of every block: the shortcut test can run on all of U.
+        self._all_uniform = all(
+            b.uniform and b.lo == self._blocks[0].lo and b.hi == self._blocks[0].hi
+            for b in self._blocks
+        )
+        self._lo, self._hi = self._blocks[0].lo, self._blocks[0].hi
         # (input, position of its first move in the permuted plan, lower, upper bound [N]).
         self._first_move = [
             (i, int(self._first[i]), float(self.u_min[i]), float(self.u_max[i])) for i in range(m)
@@ -544,13 +551,15 @@ class IMPC(Controller):
         self.fallbacks = 0
         for blk in self._blocks:
             blk.warm = False
+            blk.state = _SHORTCUT
+        self._status = QPStatus.NOT_SOLVED
+        self._iterations = 0
+        self._rejected = False
         if self.observer is not None:
             x0 = np.zeros(self.n)
             if y0 is not None:
                 x0 = np.linalg.lstsq(self._C, np.asarray(y0, dtype=float)[: self.p], rcond=None)[0]
             self.observer.reset(x0, np.zeros(self.observer.nd))
-        for k in self._telemetry:
-            self._telemetry[k] = 0.0
 
     def step(self, t: float, y: np.ndarray, r: np.ndarray) -> np.ndarray:
         """Return u_k (u1, u2) [N], within the bounds, for measurement y and reference r.
@@ -565,54 +574,74 @@ class IMPC(Controller):
         updated with it.
         """
         obs = self.observer
-        x = self._x
         y_ang = y[: self.p]
+        theta = self._theta
         self._th_r[:] = r
-        y_used = y_ang if obs is not None else y[: self.n]
-        # Two dot products: a NaN or inf anywhere makes them non-finite.
-        if not (
-            math.isfinite(float(y_used @ y_used)) and math.isfinite(float(self._th_r @ self._th_r))
-        ):
-            return self._reject()
+        x = self._x  # this step's state; becomes _x_prev at the end (the buffers swap)
         if obs is None:
             x[:] = y[: self.n]
         else:
+            # The observer must not see bad data: test y and r before it does. A sum of
+            # squares is non-finite when any entry is NaN or inf.
+            if not math.isfinite(y_ang @ y_ang + self._th_r @ self._th_r):
+                return self._reject()
             if self._current:
                 obs.correct(y_ang)
             np.copyto(x, obs.x_hat)
         if self._have_prev:
             np.subtract(x, self._x_prev, out=self._th_dx)
         else:
+            if not math.isfinite(x @ x):  # the first step: Δx = 0 would hide a bad x
+                return self._reject()
             self._th_dx[:] = 0.0
-            self._have_prev = True
-        np.copyto(self._x_prev, x)
         self._th_y[:] = y_ang
         np.copyto(self._th_u, self._u)
+        # θ holds r, Δx and y: one dot product tests all the step's data for NaN and inf.
+        if not math.isfinite(theta @ theta):
+            return self._reject()
+        self._have_prev = True
+        self._x, self._x_prev = self._x_prev, x
         U = self._U
-        np.dot(self._K, self._theta, out=U)  # the unconstrained optimum, all blocks
+        np.dot(self._K, theta, out=U)  # the unconstrained optimum, all blocks
         status = QPStatus.UNCONSTRAINED
         iterations = 0
-        active = 0
         failed = False
-        for blk in self._blocks:
+        if (
+            self._shortcut
+            and self._all_uniform
+            and U[U.argmax()] <= self._hi
+            and U[U.argmin()] >= self._lo
+        ):
+            # Every block's unconstrained optimum is feasible (the common case): one test.
+            for blk in self._blocks:
+                blk.warm = False
+                blk.state = _SHORTCUT
+            blocks = ()
+        else:
+            blocks = self._blocks
+        for blk in blocks:
             if self._shortcut and blk.feasible():
                 blk.warm = False
+                blk.state = _SHORTCUT
                 continue
-            np.dot(blk.F, self._theta, out=blk.f)
             guess = None if blk.warm or not self._guess else blk.guess_active()
-            res = blk.solver.solve(blk.f, active=guess)
-            blk.warm = res.status > 0
+            # blk.U holds this block's unconstrained optimum U* = K θ: the solver takes the
+            # linear term in that form (DAQP's fastest), so F θ is never formed.
+            res = blk.solver.solve_from_unconstrained(blk.U, active=guess)
             iterations += res.iterations
             if res.status > 0:
+                blk.warm = True
+                blk.state = _SOLVED
                 np.copyto(blk.U, res.z)
-                active += res.n_active
                 if status is QPStatus.UNCONSTRAINED:
                     status = QPStatus.OPTIMAL
             else:
+                blk.warm = False
+                blk.state = _FALLBACK
                 failed = True
                 if status > 0:
                     status = res.status
-                active += self._fall_back(blk)
+                self._fall_back(blk)
         if failed:
             self.fallbacks += 1
         u = self._u
@@ -629,34 +658,23 @@ class IMPC(Controller):
                 obs.predict(u)
             else:
                 obs.update(y_ang, u)
-        tel = self._telemetry
-        x1, x2, x3, x4 = x.tolist()
-        tel["x_hat/x1"] = x1
-        tel["x_hat/x2"] = x2
-        tel["x_hat/x3"] = x3
-        tel["x_hat/x4"] = x4
-        tel["solver/status"] = float(int(status))
-        tel["solver/iterations"] = float(iterations)
-        tel["solver/fallbacks"] = float(self.fallbacks)
-        tel["solver/active_bounds"] = float(active)
-        tel["solver/used_shortcut"] = 1.0 if status is QPStatus.UNCONSTRAINED else 0.0
+        # Telemetry is assembled in telemetry(), after the input is out: logging is not on
+        # the control deadline.
+        self._status = status
+        self._iterations = iterations
+        self._rejected = False
         return u.copy()
 
     def _reject(self) -> np.ndarray:
         """Hold u_{k−1} for a step whose data are not finite; record it as a fallback."""
         self.fallbacks += 1
-        tel = self._telemetry
-        for i in range(1, 5):
-            tel[f"x_hat/x{i}"] = math.nan
-        tel["solver/status"] = float(int(QPStatus.FAILED))
-        tel["solver/iterations"] = 0.0
-        tel["solver/fallbacks"] = float(self.fallbacks)
-        tel["solver/active_bounds"] = 0.0
-        tel["solver/used_shortcut"] = 0.0
+        self._status = QPStatus.FAILED
+        self._iterations = 0
+        self._rejected = True
         return self._u.copy()
 
-    def _fall_back(self, blk: _Block) -> int:
-        """Replace a failed block's plan; return the number of bounds active in it."""
+    def _fall_back(self, blk: _Block) -> None:
+        """Replace a failed block's plan."""
         if self._shift and self._have_plan:
             # The previous plan, one step on: u_{j} ← u_{j+1}, the last value held.
             for a, b in blk.runs:
@@ -665,7 +683,20 @@ class IMPC(Controller):
         else:
             # blk.U holds the unconstrained optimum K θ: clip it to the bounds.
             np.clip(blk.U, blk.lb, blk.ub, out=blk.U)
-        return int(np.count_nonzero((blk.U <= blk.lb) | (blk.U >= blk.ub)))
+
+    def _active_bounds(self) -> int:
+        """Return the number of bounds active in the last applied plan.
+
+        Solved blocks count by their solver's tolerance, fallback plans exactly; shortcut
+        blocks have none.
+        """
+        n = 0
+        for blk in self._blocks:
+            if blk.state == _SOLVED:
+                n += blk.solver.result.n_active
+            elif blk.state == _FALLBACK:
+                n += int(np.count_nonzero((blk.U <= blk.lb) | (blk.U >= blk.ub)))
+        return n
 
     def telemetry(self) -> Mapping[str, float]:
         """Return the last step's signals: the same dict each call, refreshed in place.
@@ -684,7 +715,25 @@ class IMPC(Controller):
           blocks; shortcut blocks have none);
         * ``solver/used_shortcut``: 1 when no solver was called this step, else 0.
         """
-        return self._telemetry
+        tel = self._telemetry
+        if self._rejected:
+            for i in range(1, 5):
+                tel[f"x_hat/x{i}"] = math.nan
+            active = 0
+        else:
+            x1, x2, x3, x4 = self._x_prev.tolist()  # the state the last step used
+            tel["x_hat/x1"] = x1
+            tel["x_hat/x2"] = x2
+            tel["x_hat/x3"] = x3
+            tel["x_hat/x4"] = x4
+            active = self._active_bounds()
+        status = self._status
+        tel["solver/status"] = float(int(status))
+        tel["solver/iterations"] = float(self._iterations)
+        tel["solver/fallbacks"] = float(self.fallbacks)
+        tel["solver/active_bounds"] = float(active)
+        tel["solver/used_shortcut"] = 1.0 if status is QPStatus.UNCONSTRAINED else 0.0
+        return tel
 
     # ------------------------------------------------------------------ inspection
     @property

@@ -10,6 +10,19 @@ the linear term f, and optionally the bounds, change from one solve to the next.
 shape of the condensed MPC problems in this package: after the change of variables to absolute
 inputs (see ``docs/impc.md``) every input constraint is a simple bound.
 
+The linear term can be given either as f (:meth:`BoxQP.solve`) or through the unconstrained
+minimiser z* = −H⁻¹ f (:meth:`BoxQP.solve_from_unconstrained`). A condensed MPC has z* for the
+price of one small matrix-vector product (it needs z* anyway, to test whether the bounds bind),
+and DAQP is fastest in that form: in δ = z − z* the problem is
+
+    minimise    0.5 δᵀ H δ
+    subject to  lb − z* <= δ <= ub − z*
+
+so from one solve to the next only the bounds move. DAQP absorbs new bounds with one packed
+triangular product, where a new f costs it a triangular solve with a division per element
+(``docs/performance.md`` gives the measured difference). The optimum is z* + δ*, and the bound
+multipliers are the same in both forms (H δ + λ = 0 is H z + f + λ = 0).
+
 Backends:
 
 * :class:`DAQPBackend` (``"daqp"``, the default): DAQP's dual active-set method, exact up to
@@ -37,6 +50,7 @@ from typing import Any
 import daqp
 import numpy as np
 import osqp
+import scipy.linalg as sla
 import scipy.sparse as sp
 
 __all__ = [
@@ -85,26 +99,42 @@ class QPResult:
         z: the solution (length n), projected onto the box (so it is feasible exactly); a
             buffer owned by the backend and overwritten by the next solve, copy it to keep
             it. After a failure it holds the solver's last iterate, or NaN when there is none.
-        lam: bound multipliers (length n), convention ``H z + f + lam = 0``.
+        lam: bound multipliers (length n), convention ``H z + f + lam = 0``; a new array per
+            successful solve.
         status: a :class:`QPStatus`.
         iterations: iterations the solver used.
-        n_active: number of bounds z holds with equality (within the backend's
-            ``active_tol``), weakly active ones (λ = 0) included.
     """
 
-    __slots__ = ("z", "lam", "status", "iterations", "n_active")
+    __slots__ = ("z", "lam", "status", "iterations", "_n_active", "_qp")
 
-    def __init__(self, n: int) -> None:
-        self.z = np.zeros(n)
-        self.lam = np.zeros(n)
+    def __init__(self, qp: BoxQP) -> None:
+        self._qp = qp
+        self.z = np.zeros(qp.n)
+        self.lam = np.zeros(qp.n)
         self.status = QPStatus.NOT_SOLVED
         self.iterations = 0
-        self.n_active = 0
+        self._n_active = 0
 
     @property
     def success(self) -> bool:
         """True when :attr:`z` is the optimum and can be applied."""
         return self.status.success
+
+    @property
+    def n_active(self) -> int:
+        """Number of bounds z holds with equality (within the backend's ``active_tol``).
+
+        Weakly active bounds (λ = 0) count too, so the count does not depend on the solver.
+        Zero after a failure. Counted on first access, not in the solve: it is telemetry, and
+        the solve is on the controller's deadline.
+        """
+        if self._n_active < 0:
+            qp, z = self._qp, self.z
+            tol = qp.active_tol
+            self._n_active = int(
+                np.count_nonzero(z <= qp.lb + tol) + np.count_nonzero(z >= qp.ub - tol)
+            )
+        return self._n_active
 
     def __repr__(self) -> str:
         return (
@@ -141,29 +171,36 @@ class BoxQP(ABC):
             raise ValueError("H must be finite")
         if not np.allclose(H, H.T, rtol=1e-10, atol=1e-12 * np.abs(H).max()):
             raise ValueError("H must be symmetric")
-        try:
-            np.linalg.cholesky(H)
-        except np.linalg.LinAlgError:
-            raise ValueError("H must be positive definite") from None
         self.n = H.shape[0]
         self.H = 0.5 * (H + H.T)
+        try:
+            # Kept: it gives the unconstrained minimiser when only f is known.
+            self._chol = sla.cho_factor(self.H, lower=False)
+        except np.linalg.LinAlgError:
+            raise ValueError("H must be positive definite") from None
         self.lb, self.ub = _as_bounds(self.n, lb, ub)
         if np.any(self.lb > self.ub) or np.any(np.isnan(self.lb)) or np.any(np.isnan(self.ub)):
             raise ValueError("bounds must satisfy lb <= ub (and not be NaN)")
-        self.result = QPResult(self.n)
+        self.result = QPResult(self)
         self.active_tol = 1e-9
         """A bound counts as active when z is within this of it [units of z]."""
 
+    def unconstrained_minimiser(self, f: np.ndarray) -> np.ndarray:
+        """Return z* = −H⁻¹ f, the minimiser without bounds (from the stored Cholesky factor)."""
+        return -sla.cho_solve(self._chol, f, check_finite=False)
+
     def _bad_data(
-        self, f: np.ndarray, lb: np.ndarray | None, ub: np.ndarray | None
+        self, v: np.ndarray | None, lb: np.ndarray | None, ub: np.ndarray | None
     ) -> QPStatus | None:
-        """Return a failure status if f or the new bounds are unusable, else None.
+        """Return a failure status if v (f or z*) or the new bounds are unusable, else None.
+
+        ``v`` None is not tested.
 
         Checked here because the solvers do not all refuse bad data: DAQP reports an
         "optimal" point for lb > ub and is then left with a corrupt warm start; OSQP prints an
         error, keeps the old data and solves that.
         """
-        if not math.isfinite(float(f @ f)):  # one dot product: NaN or inf anywhere shows
+        if v is not None and not math.isfinite(v @ v):  # one dot product shows NaN and inf
             return QPStatus.FAILED
         if lb is not None or ub is not None:
             lo = self.lb if lb is None else lb
@@ -195,36 +232,56 @@ class BoxQP(ABC):
             The backend's :class:`QPResult`, updated in place.
         """
 
+    def solve_from_unconstrained(
+        self,
+        z_unc: np.ndarray,
+        lb: np.ndarray | None = None,
+        ub: np.ndarray | None = None,
+        active: np.ndarray | None = None,
+    ) -> QPResult:
+        """Solve with the linear term given as the unconstrained minimiser z* = −H⁻¹ f.
+
+        The same problem as ``solve(f)``; z* is the caller's (it is not checked against f).
+        This default forms f = −H z* and calls :meth:`solve`; DAQP overrides it, since this
+        is its native form.
+
+        Args:
+            z_unc: z* = −H⁻¹ f, shape (n,).
+            lb: new lower bounds, as in :meth:`solve`.
+            ub: new upper bounds, as in :meth:`solve`.
+            active: an active-set guess, as in :meth:`solve`.
+        """
+        return self.solve(-(self.H @ z_unc), lb, ub, active)
+
     def _succeed(self, x: np.ndarray, lam: np.ndarray, iterations: int) -> QPResult:
-        """Store an optimal (x, λ): project x onto the box, count the bounds it sits on."""
+        """Store an optimal (x, λ): project x onto the box; λ is kept, not copied."""
         res = self.result
         z = res.z
-        np.copyto(z, x)
         # The solvers meet the bounds only to round-off (DAQP) or tolerance (OSQP); the
         # projection makes every returned z feasible exactly, moving it by no more than that.
-        np.minimum(z, self.ub, out=z)
+        np.minimum(x, self.ub, out=z)
         np.maximum(z, self.lb, out=z)
-        np.copyto(res.lam, lam)
+        res.lam = lam
         res.status = QPStatus.OPTIMAL
-        res.iterations = int(iterations)
-        # Active = holding with equality to within active_tol, whatever the multiplier: a
-        # weakly active bound (λ = 0) counts too, so the count does not depend on the solver.
-        tol = self.active_tol
-        res.n_active = int(
-            np.count_nonzero(z <= self.lb + tol) + np.count_nonzero(z >= self.ub - tol)
-        )
+        res.iterations = iterations
+        res._n_active = -1  # counted on demand (QPResult.n_active)
         return res
 
     def _fail(self, status: QPStatus, iterations: int = 0) -> QPResult:
         res = self.result
         res.status = status
         res.iterations = int(iterations)
-        res.n_active = 0
+        res._n_active = 0
         return res
 
 
 class DAQPBackend(BoxQP):
-    """DAQP (dual active set), set up once; per solve only f and the bounds are updated.
+    """DAQP (dual active set), set up once; per solve only the shifted bounds are updated.
+
+    DAQP is given the problem in δ = z − z* (see the module docstring): its linear term is
+    zero, fixed at set-up, and each solve moves only the bounds lb − z*, ub − z*.
+    :meth:`solve` (given f) first forms z* = −H⁻¹ f from the stored Cholesky factor;
+    :meth:`solve_from_unconstrained` takes z* from the caller.
 
     Warm start: DAQP keeps its working set between solves, so a solve starts from the previous
     solve's active set (in MPC that set changes little from one step to the next). After a
@@ -257,9 +314,16 @@ class DAQPBackend(BoxQP):
         n = self.n
         self._model = daqp.Model()
         # Bounds only: an empty general-constraint matrix, so every bound is a simple bound.
+        # No linear term (f = None): in the shifted form it is zero, and without one DAQP's
+        # bound update is a copy instead of a product.
         self._A = np.zeros((0, n))
-        self._f = np.zeros(n)
-        exitflag, _ = self._model.setup(self.H, self._f, self._A, self.ub, self.lb)
+        # The bounds as the rows of one (2, n) array, [ub; lb], and the shifted bounds
+        # [ub − z*; lb − z*] likewise: one subtraction per solve shifts both.
+        self._bounds = np.vstack([self.ub, self.lb])
+        self.ub, self.lb = self._bounds[0], self._bounds[1]
+        self._shifted = self._bounds.copy()
+        self._bu, self._bl = self._shifted[0], self._shifted[1]
+        exitflag, _ = self._model.setup(self.H, None, self._A, self._bu, self._bl)
         if exitflag < 0:
             raise ValueError(f"DAQP setup failed with exit flag {exitflag}")
         opts = dict(settings or {})
@@ -281,23 +345,40 @@ class DAQPBackend(BoxQP):
         ub: np.ndarray | None = None,
         active: np.ndarray | None = None,
     ) -> QPResult:
-        """Update f (and the bounds) and solve, warm-started from the last working set.
+        """Form z* = −H⁻¹ f and solve (see :meth:`solve_from_unconstrained`)."""
+        if not math.isfinite(f @ f):
+            self._cold = True
+            return self._fail(QPStatus.FAILED)
+        return self.solve_from_unconstrained(self.unconstrained_minimiser(f), lb, ub, active)
+
+    def solve_from_unconstrained(
+        self,
+        z_unc: np.ndarray,
+        lb: np.ndarray | None = None,
+        ub: np.ndarray | None = None,
+        active: np.ndarray | None = None,
+    ) -> QPResult:
+        """Shift the bounds by z* and solve, warm-started from the last working set.
 
         With ``active`` given, DAQP starts from that working set instead. It then factorises
         it, which costs about as much as adding those bounds one by one, without the
         overhead of one iteration per bound.
         """
         res = self.result
-        bad = self._bad_data(f, lb, ub)
-        if bad is not None:
-            self._cold = True
-            return self._fail(bad)
+        if lb is not None or ub is not None:
+            bad = self._bad_data(None, lb, ub)
+            if bad is not None:
+                self._cold = True
+                return self._fail(bad)
+        # A non-finite z* needs no test of its own: it makes the result non-finite, which is
+        # tested below.
         try:
             if lb is not None:
                 np.copyto(self.lb, lb)
             if ub is not None:
                 np.copyto(self.ub, ub)
-            bounds = lb is not None or ub is not None
+            bu, bl = self._bu, self._bl
+            np.subtract(self._bounds, z_unc, out=self._shifted)
             if active is not None or self._cold:
                 sense = self._sense
                 if active is None:
@@ -306,21 +387,31 @@ class DAQPBackend(BoxQP):
                 else:
                     # DAQP's sense bits: 1 = active, 2 = at the lower bound.
                     np.copyto(sense, np.where(active > 0, 1, np.where(active < 0, 3, 0)))
-                self._model.update(f=f, bupper=self.ub, blower=self.lb, sense=sense)
-            elif bounds:
-                self._model.update(f=f, bupper=self.ub, blower=self.lb)
+                self._model.update(bupper=bu, blower=bl, sense=sense)
             else:
-                self._model.update(f=f)
-            x, fval, exitflag, info = self._model.solve()
+                self._model.update(bupper=bu, blower=bl)
+            x, _, exitflag, info = self._model.solve()
         except Exception:  # noqa: BLE001 - a solver error must not stop a run
             self._cold = True
             return self._fail(QPStatus.FAILED)
         iterations = info["iterations"]
-        # A non-finite x makes the cost non-finite: one scalar test instead of n.
-        if exitflag < 1 or not math.isfinite(fval):
+        if exitflag < 1:
             self._cold = True
-            res.z[:] = x if np.all(np.isfinite(x)) else np.nan
-            return self._fail(self._FAIL.get(exitflag, QPStatus.FAILED), iterations)
+            with np.errstate(invalid="ignore"):  # inf − inf when z* is not finite
+                z = x + z_unc
+            res.z[:] = z if np.all(np.isfinite(z)) else np.nan
+            # Bounds shifted by a non-finite z* can look infeasible to DAQP: bad data first.
+            status = self._FAIL.get(exitflag, QPStatus.FAILED)
+            if not math.isfinite(z_unc @ z_unc):
+                status = QPStatus.FAILED
+            return self._fail(status, iterations)
+        # x is δ, a new array per solve; z = z* + δ. A non-finite entry in either makes zᵀz
+        # non-finite: one test.
+        np.add(x, z_unc, out=x)
+        if not math.isfinite(x @ x):
+            self._cold = True
+            res.z[:] = np.nan
+            return self._fail(QPStatus.FAILED, iterations)
         self._cold = False
         return self._succeed(x, info["lam"], iterations)
 
@@ -420,7 +511,7 @@ class OSQPBackend(BoxQP):
         np.copyto(res.z, x)
         if status is not QPStatus.OPTIMAL:
             return self._fail(status, out.info.iter)
-        return self._succeed(x, out.y, out.info.iter)
+        return self._succeed(x, np.array(out.y, dtype=float), out.info.iter)
 
 
 BACKENDS: dict[str, type[BoxQP]] = {"daqp": DAQPBackend, "osqp": OSQPBackend}

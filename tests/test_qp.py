@@ -137,6 +137,46 @@ def test_a_non_finite_linear_term_fails_without_raising(name):
     assert qp.solve(f).status is QPStatus.OPTIMAL
 
 
+@pytest.mark.parametrize("name", sorted(BACKENDS))
+@pytest.mark.parametrize("seed", range(3))
+def test_solving_from_the_unconstrained_minimiser_gives_the_solution_of_solve_f(name, seed):
+    H, f, lb, ub = random_box_qp(seed)
+    opts = TIGHT_OSQP if name == "osqp" else {}
+    ref = make_qp(name, H, lb, ub, **opts).solve(f)
+    z_ref, lam_ref = ref.z.copy(), ref.lam.copy()
+    qp = make_qp(name, H, lb, ub, **opts)
+    z_unc = np.linalg.solve(H, -f)  # an independent z* = −H⁻¹ f
+    assert np.abs(qp.unconstrained_minimiser(f) - z_unc).max() <= 1e-10 * np.abs(z_unc).max()
+    res = qp.solve_from_unconstrained(z_unc)
+    assert res.status is QPStatus.OPTIMAL
+    tol = 1e-10 if name == "daqp" else 1e-7
+    assert np.abs(res.z - z_ref).max() <= tol
+    # The multipliers are those of the problem in z, whichever form it was posed in.
+    assert np.abs(res.lam - lam_ref).max() <= 1e3 * tol * max(1.0, np.abs(lam_ref).max())
+    stat, primal, _ = kkt_residuals(H, f, res.z, res.lam, lb, ub)
+    assert stat <= 1e-6 * np.abs(f).max() and primal == 0.0
+
+
+def test_daqp_keeps_its_warm_start_across_solves_from_the_unconstrained_minimiser():
+    H, f, lb, ub = random_box_qp(1)
+    qp = DAQPBackend(H, lb, ub)
+    cold = qp.solve_from_unconstrained(qp.unconstrained_minimiser(f)).iterations
+    warm = qp.solve_from_unconstrained(qp.unconstrained_minimiser(f * (1 + 1e-4)))
+    assert warm.iterations < cold
+
+
+@pytest.mark.parametrize("name", sorted(BACKENDS))
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_non_finite_unconstrained_minimiser_fails_without_raising(name, bad):
+    H, f, lb, ub = random_box_qp(0)
+    qp = make_qp(name, H, lb, ub)
+    z_bad = qp.unconstrained_minimiser(f)
+    z_bad[5] = bad
+    res = qp.solve_from_unconstrained(z_bad)
+    assert res.status is QPStatus.FAILED and not res.success and res.n_active == 0
+    assert qp.solve(f).status is QPStatus.OPTIMAL
+
+
 def test_osqp_iteration_limit_reports_max_iter_without_raising():
     H, f, lb, ub = random_box_qp(0)
     res = OSQPBackend(H, lb, ub, max_iter=1).solve(f)
