@@ -123,6 +123,28 @@ def per_step_stats(times_s: np.ndarray, deadline_s: float = DEADLINE_S) -> dict[
     }
 
 
+_HOST_A = np.random.default_rng(0).standard_normal((100, 100))
+_HOST_V = np.random.default_rng(1).standard_normal(100)
+
+
+def host_speed_us(batches: int = 5, per_batch: int = 400) -> float:
+    """Time a fixed 100×100 matrix-vector product now; return the median per product [µs].
+
+    The shared host runs the same code at visibly different speeds from one second to the
+    next; timed just before a run, this tells at which speed the run went, so rows of one
+    table can be compared.
+    """
+    A, v, perf = _HOST_A, _HOST_V, time.perf_counter
+    out = np.empty(100)
+    t = []
+    for _ in range(batches):
+        t0 = perf()
+        for _ in range(per_batch):
+            np.dot(A, v, out=out)
+        t.append((perf() - t0) / per_batch)
+    return float(np.median(t) * 1e6)
+
+
 def median_of(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """Return the per-key median of a list of flat stat dicts (numbers only; others from run 0).
 

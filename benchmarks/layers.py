@@ -30,6 +30,7 @@ from benchmarks.common import (
     Settings,
     ZeroController,
     blas_threads,
+    host_speed_us,
     load,
     median_of,
     per_step_stats,
@@ -99,6 +100,7 @@ def _controller_run(exp: Experiment, key: str, record_dir: Path | None) -> dict[
     cc = next(c for c in exp.controllers if c.name == key)
     controller = build_controller(exp, cc)
     go = _closed_loop(exp, controller)
+    host = host_speed_us()  # the host's speed just before the run: rows stay comparable
     if record_dir is None:
         traj, wall, cpu = timed(go)
         size = 0
@@ -120,6 +122,7 @@ def _controller_run(exp: Experiment, key: str, record_dir: Path | None) -> dict[
     if traj.status != "ok":
         raise RuntimeError(f"{exp.name}/{key}: the benchmark run diverged: {traj.failure}")
     out = {"wall_s": wall, "cpu_s": cpu, "stats": per_step_stats(traj.compute_time_s)}
+    out["stats"]["host_matvec_us"] = host
     if "solver/used_shortcut" in traj.telemetry:
         out["stats"]["shortcut_fraction"] = float(np.mean(traj.telemetry["solver/used_shortcut"]))
     if size:
@@ -196,7 +199,16 @@ def run_layers(settings: Settings, log) -> dict[str, Any]:
                 for key in CONTROLLERS
             }
         )
-    return {"layers": layers, "per_step": per_step}
+    hosts = [
+        x["stats"]["host_matvec_us"] for r in raw.values() for key in CONTROLLERS for x in r[key]
+    ]
+    host = {
+        "n": len(hosts),
+        "min_us": float(np.min(hosts)),
+        "median_us": float(np.median(hosts)),
+        "max_us": float(np.max(hosts)),
+    }
+    return {"layers": layers, "per_step": per_step, "host_speed": host}
 
 
 def run_blas_check(settings: Settings, default_threads: int | None, log) -> dict[str, Any]:

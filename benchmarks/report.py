@@ -120,6 +120,7 @@ def per_step_block(doc: dict[str, Any]) -> str:
                     _f(s.get("worst_max_after_first_us"), "{:.0f}"),
                     s.get("total_misses_after_first", 0),
                     _f(s.get("shortcut_fraction"), "{:.1%}") if "shortcut_fraction" in s else "–",
+                    _f(s.get("host_matvec_us"), "{:.2f}"),
                 )
             )
     head = [
@@ -135,8 +136,20 @@ def per_step_block(doc: dict[str, Any]) -> str:
         "worst max after first [µs]",
         "calls > 1 ms after first (all repeats)",
         "IMPC shortcut steps",
+        "host: 100×100 matvec [µs]",
     ]
-    return markdown_table(head, rows) + "\n\n" + caption(doc)
+    h = doc.get("host_speed")
+    host = (
+        f"The last column times a fixed 100×100 matrix-vector product just before each run "
+        f"(median over the repeats): the host's speed at that moment. Over the "
+        f"{h['n']} runs of this table it ranged from {h['min_us']:.2f} to {h['max_us']:.2f} µs "
+        f"(median {h['median_us']:.2f}), a {h['max_us'] / h['min_us']:.2f}× spread: this "
+        "shared machine runs the same code at different speeds from one moment to the next, "
+        "and every timing in a row moves with it.\n\n"
+        if h
+        else ""
+    )
+    return markdown_table(head, rows) + "\n\n" + host + caption(doc)
 
 
 def layers_block(doc: dict[str, Any]) -> str:
@@ -252,8 +265,8 @@ def solver_only_block(doc: dict[str, Any]) -> str:
         "steps",
         "step p50 [µs]",
         "step p99 [µs]",
-        "DAQP solve p50 [µs]",
-        "DAQP solve p99 [µs]",
+        "DAQP update+solve p50 [µs]",
+        "DAQP update+solve p99 [µs]",
         "rest of step p50 [µs]",
         "rest of step p99 [µs]",
         "DAQP share of step time",

@@ -7,8 +7,9 @@ their own previous inputs may differ) and their first moves can be compared step
 against the reference. Timing is ``perf_counter`` around ``controller.step``, as in the loop.
 
 The solver-only time comes from a replay whose backends' inner solver objects are wrapped by a
-timing proxy (``daqp.Model.solve``, ``osqp.OSQP.solve``): the rest of a step (θ, K θ, the
-feasibility test, F θ, the cold-start guess, the projection, the telemetry) is the difference.
+timing proxy (``update`` and ``solve`` of ``daqp.Model`` and ``osqp.OSQP``: every call into the
+library per step): the rest of a step (θ, K θ, the feasibility test, the shift of the bounds,
+the cold-start guess, the projection) is the difference.
 """
 
 from __future__ import annotations
@@ -59,7 +60,10 @@ def make_impc(exp: Experiment, **params: Any) -> IMPC:
 
 
 class _TimedSolver:
-    """Delegates to a solver object and accumulates the wall time spent in its ``solve``."""
+    """Delegates to a solver object; accumulates the wall time in its ``update`` and ``solve``.
+
+    Both are the library's work: a DAQP ``update`` with a new working set refactorises it.
+    """
 
     def __init__(self, inner: Any) -> None:
         self._inner = inner
@@ -68,6 +72,12 @@ class _TimedSolver:
     def solve(self, *args: Any, **kwargs: Any) -> Any:
         t0 = time.perf_counter()
         out = self._inner.solve(*args, **kwargs)
+        self.elapsed += time.perf_counter() - t0
+        return out
+
+    def update(self, *args: Any, **kwargs: Any) -> Any:
+        t0 = time.perf_counter()
+        out = self._inner.update(*args, **kwargs)
         self.elapsed += time.perf_counter() - t0
         return out
 
@@ -100,6 +110,7 @@ def replay(ctrl: IMPC, traj: Trajectory, *, solver_time: bool = False) -> dict[s
     sc = np.empty(m)
     it = np.empty(m)
     fb = np.empty(m)
+    ab = np.empty(m)
     st = np.zeros(m)
     theta = np.empty((m, len(ctrl.theta)))
     ctrl.reset(traj.y[0])
@@ -117,10 +128,19 @@ def replay(ctrl: IMPC, traj: Trajectory, *, solver_time: bool = False) -> dict[s
         sc[j] = tel["solver/used_shortcut"]
         it[j] = tel["solver/iterations"]
         fb[j] = tel["solver/fallbacks"]
+        ab[j] = tel["solver/active_bounds"]
         theta[j] = ctrl._theta  # read in place; the property would copy per step
         if proxies:
             st[j] = sum(p.elapsed for p in proxies)
-    out = {"u": u, "time_s": ts, "shortcut": sc, "iterations": it, "fallbacks": fb, "theta": theta}
+    out = {
+        "u": u,
+        "time_s": ts,
+        "shortcut": sc,
+        "iterations": it,
+        "fallbacks": fb,
+        "active_bounds": ab,
+        "theta": theta,
+    }
     if solver_time:
         out["solver_s"] = st
     return out
@@ -268,6 +288,9 @@ def solver_only(exp: Experiment, traj: Trajectory, settings: Settings, log) -> d
                     "worst_step_solver_us": float(solver[w] * 1e6),
                     "worst_step_iterations": float(iters[w]),
                     "iterations_p50": float(np.percentile(iters, 50)),
+                    # Bounds active in the solved plans: a dual active-set iteration works on
+                    # the working set, so its size sets the cost.
+                    "active_bounds_p50": float(np.percentile(res["active_bounds"][mask], 50)),
                     "iterations_p99": float(np.percentile(iters, 99)),
                     # The cost of one DAQP iteration (its solves are mostly 1-5 iterations).
                     "solver_us_per_iteration_median": float(

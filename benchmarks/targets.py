@@ -54,11 +54,18 @@ def _impc_bound(doc: dict[str, Any]) -> str:
     frac = _get(doc, "solvers", "variants", "daqp", "solver_step_fraction")
     if not so or not so.get("steps"):
         return ""
+    active = so.get("active_bounds_p50")
+    working_set = (
+        f", with a median of {active:.0f} bounds active (a near-full working set for DAQP's "
+        "dual active-set iterations)"
+        if active is not None
+        else ""
+    )
     return (
-        f"the tail is the steps that call DAQP ({(frac or 0):.0%} of paper_step's): DAQP's solve "
-        f"p50 {so['solver_p50_us']:.0f} / p99 {so['solver_p99_us']:.0f} µs at n = 100 per "
-        f"rotor, the rest of such a step p50 {so['rest_p50_us']:.0f} / p99 "
-        f"{so['rest_p99_us']:.0f} µs"
+        f"the tail is the steps that call DAQP ({(frac or 0):.0%} of paper_step's): DAQP's "
+        f"update+solve p50 {so['solver_p50_us']:.0f} / p99 {so['solver_p99_us']:.0f} µs at "
+        f"n = 100 per rotor{working_set}; the rest of such a step p50 "
+        f"{so['rest_p50_us']:.0f} / p99 {so['rest_p99_us']:.0f} µs"
     )
 
 
