@@ -367,6 +367,11 @@ class IMPC(Controller):
         daqp_iter_limit: int = Field(
             10000, ge=1, description="DAQP iteration limit per solve [iterations]"
         )
+        daqp_primal_tol: _Pos = Field(
+            1e-9,
+            description="DAQP primal feasibility tolerance, in its scaled bound units; DAQP's "
+            "own default 1e-6 lets a plan settle up to about 1e-6 N off the optimum [1]",
+        )
         osqp_eps_abs: _Pos = Field(
             1e-6, description="OSQP absolute tolerance [cost-gradient units]"
         )
@@ -469,7 +474,10 @@ class IMPC(Controller):
         lb, ub = qp.lb[perm], qp.ub[perm]
         opts: dict[str, Any]
         if pr.solver == "daqp":
-            opts = {"iter_limit": pr.daqp_iter_limit}
+            opts = {
+                "iter_limit": pr.daqp_iter_limit,
+                "settings": {"primal_tol": pr.daqp_primal_tol},
+            }
         else:
             opts = {
                 "eps_abs": pr.osqp_eps_abs,
