@@ -846,17 +846,35 @@ def _far_segment(step: ScenarioResult) -> tuple[dict[str, Any], dict[str, Any], 
     return seg_i[k], seg_d[k], dist[k]
 
 
+def _window_rmse_text(sr: ScenarioResult, parts: dict[str, Any]) -> str:
+    """Return the verdict window's RMSE comparison, DOB-MPC against IMPC, as a sentence."""
+    wi, wd = sr.windowed["impc"], sr.windowed["dob_mpc"]
+    axes = [
+        f"RMSE {a} DOB-MPC {_g(wd['rmse'][a])} rad vs IMPC {_g(wi['rmse'][a])} rad (ratio "
+        f"{_ratio_text(wd['rmse'][a], wi['rmse'][a])}: *{parts[a]}*)"
+        for a in AXES
+    ]
+    return f"Over {sr.window_text}: " + "; ".join(axes) + "."
+
+
+def _full_run_text(sr: ScenarioResult, parts: dict[str, Any], run_text: str) -> str:
+    """Return the full run's RMSE comparison and whether it agrees with the window's."""
+    full = {
+        a: compare(sr.metrics["dob_mpc"]["rmse"][a], sr.metrics["impc"]["rmse"][a]) for a in AXES
+    }
+    same = all(full[a] == parts[a] for a in AXES)
+    return f"Over {run_text} the RMSE comparison gives x1 *{full['x1']}*, x2 *{full['x2']}*: " + (
+        "the same as in the window." if same else "**not** the same as in the window."
+    )
+
+
 def verdict_claim1(step: ScenarioResult) -> Verdict:
     """Judge claim 1 on the step scenario (see :func:`claim1_outcome`)."""
     wi, wd = step.windowed["impc"], step.windowed["dob_mpc"]
     fi, fd, dist = _far_segment(step)
     outcome, parts = claim1_outcome(wd["rmse"], wi["rmse"], fd["iae"], fi["iae"])
     ev = [
-        f"Over {step.window_text}: RMSE x1 DOB-MPC {_g(wd['rmse']['x1'])} rad vs IMPC "
-        f"{_g(wi['rmse']['x1'])} rad (ratio {_ratio_text(wd['rmse']['x1'], wi['rmse']['x1'])}: "
-        f"*{parts['x1']}*); RMSE x2 DOB-MPC {_g(wd['rmse']['x2'])} rad vs IMPC "
-        f"{_g(wi['rmse']['x2'])} rad (ratio {_ratio_text(wd['rmse']['x2'], wi['rmse']['x2'])}: "
-        f"*{parts['x2']}*).",
+        _window_rmse_text(step, parts),
         f"Farthest from x_d: the x2 segment from t = {fi['t_s']:g} s at r2 = {fi['level']:.4g} "
         f"rad, {dist:.3f} rad from x_d's x2 = π/16. IAE of x2 there: DOB-MPC {_g(fd['iae'])} "
         f"vs IMPC {_g(fi['iae'])} rad·s (ratio {_ratio_text(fd['iae'], fi['iae'])}: "
@@ -864,16 +882,8 @@ def verdict_claim1(step: ScenarioResult) -> Verdict:
         f"{fi['overshoot']:.3g} %; settled error (mean r − x over the last "
         f"{SETTLED_TAIL_S:g} s) DOB-MPC {_g(fd['settled_error'], '{:.2e}')} vs IMPC "
         f"{_g(fi['settled_error'], '{:.2e}')} rad.",
+        _full_run_text(step, parts, "the full run"),
     ]
-    full = {
-        a: compare(step.metrics["dob_mpc"]["rmse"][a], step.metrics["impc"]["rmse"][a])
-        for a in AXES
-    }
-    same = all(full[a] == parts[a] for a in AXES)
-    ev.append(
-        f"Over the full run the RMSE comparison gives x1 *{full['x1']}*, x2 *{full['x2']}*: "
-        + ("the same as in the window." if same else "**not** the same as in the window.")
-    )
     return Verdict(
         "1",
         "The proposed DOB-MPC achieves improved tracking performance, whereas the conventional "
@@ -983,27 +993,19 @@ def verdict_claim3(circle: ScenarioResult) -> Verdict:
     outcome, parts = claim3_outcome(wd["rmse"], wi["rmse"], amp)
     thr = SIGNIFICANT_FRACTION * amp
     ev = [
-        f"Over {circle.window_text}: RMSE x1 DOB-MPC {_g(wd['rmse']['x1'])} rad vs IMPC "
-        f"{_g(wi['rmse']['x1'])} rad (ratio {_ratio_text(wd['rmse']['x1'], wi['rmse']['x1'])}: "
-        f"*{parts['x1']}*); RMSE x2 DOB-MPC {_g(wd['rmse']['x2'])} vs IMPC "
-        f"{_g(wi['rmse']['x2'])} rad (ratio {_ratio_text(wd['rmse']['x2'], wi['rmse']['x2'])}: "
-        f"*{parts['x2']}*).",
+        _window_rmse_text(circle, parts),
         f"IMPC's error is {'significant' if parts['significant'] else 'not significant'}: "
         f"its RMSE is {_g(wi['rmse']['x1'])} (x1) and {_g(wi['rmse']['x2'])} (x2) rad against "
         f"the threshold {SIGNIFICANT_FRACTION:.0%} × {amp:g} rad = {thr:.4g} rad; its largest "
         f"|e| in the window is {_g(wi['max_abs_error']['x1'])} (x1), "
         f"{_g(wi['max_abs_error']['x2'])} (x2) rad.",
+        _full_run_text(
+            circle,
+            parts,
+            f"the full run (which includes the start from rest at x1 = 0 while r1(0) = "
+            f"{amp:g} rad)",
+        ),
     ]
-    full = {
-        a: compare(circle.metrics["dob_mpc"]["rmse"][a], circle.metrics["impc"]["rmse"][a])
-        for a in AXES
-    }
-    same = all(full[a] == parts[a] for a in AXES)
-    ev.append(
-        f"Over the full run (which includes the start from rest at x1 = 0 while r1(0) = "
-        f"{amp:g} rad) the RMSE comparison gives x1 *{full['x1']}*, x2 *{full['x2']}*: "
-        + ("the same as in the window." if same else "**not** the same as in the window.")
-    )
     return Verdict(
         "3",
         "The proposed DOB-MPC successfully follows the time-varying circular reference. On the "
