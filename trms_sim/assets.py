@@ -6,8 +6,19 @@ from pathlib import Path
 
 __all__ = ["MODELS_DIR", "model_path", "available_models"]
 
-MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
-"""The repository's ``models/`` folder."""
+
+def _models_dir() -> Path:
+    # An installed wheel carries the models inside the package (pyproject maps models/ to
+    # trms_sim/models); a source checkout or an editable install has them at the top.
+    packaged = Path(__file__).resolve().parent / "models"
+    if packaged.is_dir():
+        return packaged
+    return Path(__file__).resolve().parent.parent / "models"
+
+
+MODELS_DIR = _models_dir()
+"""Where the shipped models are: ``trms_sim/models`` in a wheel, else the repository's
+``models/`` folder."""
 
 
 def available_models() -> list[str]:
