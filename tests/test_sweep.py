@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import tomllib
 from pathlib import Path
 
@@ -366,3 +367,31 @@ def test_sweep_report_on_a_folder_without_results_exits_2(tmp_path):
     res = CliRunner().invoke(app, ["sweep-report", str(tmp_path)])
     assert res.exit_code == 2
     assert res.stderr.strip() == f"error: {tmp_path}: no results.parquet (run `trms sweep` first)"
+
+
+def test_the_robustness_summary_counts_and_pairs_the_runs_of_the_table(tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "generate_robustness", ROOT / "docs" / "generate_robustness.py"
+    )
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    sw = load_sweep(gen.STUDY, ["run.duration_s=1.0"], limit=8)  # 4 points x 2 controllers
+    result = run_sweep(sw, tmp_path)
+    text, top = gen.summarise(result.results_parquet.parent)
+    # The independent count, from the per-run JSON records; a point's two runs share its seed.
+    runs = result.results_parquet.parent / "runs"
+    recs = [json.loads(p.read_text()) for p in runs.glob("*.json")]
+    assert len(recs) == 8
+    ok = {(r["controller"], r["seed"]): r["metrics"]["rmse"] for r in recs if r["status"] == "ok"}
+    pts = sorted({p for _, p in ok if ("impc", p) in ok and ("dob_mpc", p) in ok})
+    for a in ("x1", "x2"):
+        lower = sum(ok[("dob_mpc", p)][a] < ok[("impc", p)][a] for p in pts)
+        assert f"| RMSE {a} | {len(pts)} | {lower} ({lower / len(pts):.0%}) |" in text
+    n_ok = {c: sum(1 for k in ok if k[0] == c) for c in ("impc", "dob_mpc")}
+    assert f"| IMPC | 4 | {n_ok['impc']} |" in text
+    assert f"| DOB-MPC | 4 | {n_ok['dob_mpc']} |" in text
+    rhos = [float(v) for v in re.findall(r"\| ([+-]\d\.\d\d)", text)]
+    assert rhos and all(-1.0 <= v <= 1.0 for v in rhos)
+    assert top in sw.keys

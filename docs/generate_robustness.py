@@ -1,0 +1,195 @@
+"""Run the shipped robustness study and write its results into docs/sweeps.md.
+
+``python docs/generate_robustness.py [--out runs] [--workers N]`` runs
+``experiments/sweeps/robustness.toml`` on a local Dask cluster (runs already done under
+``<out>/robustness`` are kept: the sweep resumes), then writes the generated block
+``robustness-results`` of ``docs/sweeps.md`` and the figures of ``docs/img/robustness/``.
+
+What the block holds, all computed from ``results.parquet``:
+
+* per controller: runs that ended ok, diverged or failed, and the RMSE of x1 and x2 over the
+  ok runs (median, 90th percentile, worst);
+* paired, point by point (both controllers see the same plant, gusts and seed): on how many
+  points DOB-MPC has the lower RMSE, and the median ratio DOB-MPC / IMPC;
+* per varied key and controller: Spearman's rank correlation of the RMSE with the key, the
+  sensitivity a designer asks for first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from trms_sim.docgen import markdown_table, replace_block
+
+DOCS = Path(__file__).resolve().parent
+ROOT = DOCS.parent
+STUDY = ROOT / "experiments" / "sweeps" / "robustness.toml"
+CMD = "python docs/generate_robustness.py"
+CONTROLLERS = ("impc", "dob_mpc")
+NAMES = {"impc": "IMPC", "dob_mpc": "DOB-MPC"}
+AXES = ("x1", "x2")
+
+
+def run_study(out: Path, workers: int) -> Path:
+    """Run (or resume) the robustness sweep under ``out``; return its folder."""
+    from distributed import Client
+
+    from trms_sim.sweep import load_sweep, run_sweep, start_local_cluster
+
+    sweep = load_sweep(STUDY)
+    with start_local_cluster(workers) as cluster, Client(cluster) as client:
+        result = run_sweep(sweep, out, client=client)
+    return result.results_parquet.parent
+
+
+def _g(v: float) -> str:
+    return "–" if not np.isfinite(v) else f"{v:.4g}"
+
+
+def _spearman(x: np.ndarray, y: np.ndarray) -> float:
+    from scipy.stats import spearmanr
+
+    ok = np.isfinite(x) & np.isfinite(y)
+    if ok.sum() < 3 or np.ptp(x[ok]) == 0 or np.ptp(y[ok]) == 0:
+        return float("nan")  # undefined: too few runs, or one side constant
+    return float(spearmanr(x[ok], y[ok]).statistic)
+
+
+def figure_name(key: str) -> str:
+    """Return the file name ``trms sweep-report`` gives the plot against ``key``."""
+    from trms_sim.sweep import _safe_name
+
+    return f"vs_{_safe_name(key)}.png"
+
+
+def summarise(sweep_dir: Path) -> tuple[str, str]:
+    """Return the Markdown of the results block and the most influential varied key."""
+    from trms_sim.sweep import read_results
+
+    cols, meta = read_results(sweep_dir)
+    ctrl = np.asarray(cols["controller"])
+    status = np.asarray(cols["status"])
+    point = np.asarray(cols["point"])
+    keys = list(meta["keys"])
+
+    def rmse(a: str) -> np.ndarray:
+        return np.asarray(cols[f"rmse.{a}"], dtype=float)
+
+    rows = []
+    for c in CONTROLLERS:
+        sel = ctrl == c
+        ok = sel & (status == "ok")
+        row = [
+            NAMES[c],
+            str(int(sel.sum())),
+            str(int(ok.sum())),
+            str(int((sel & (status == "diverged")).sum())),
+            str(int((sel & (status == "failed")).sum())),
+        ]
+        for a in AXES:
+            v = rmse(a)[ok]
+            row += [_g(np.median(v)), _g(np.percentile(v, 90)), _g(v.max())]
+        rows.append(row)
+    head = ["controller", "runs", "ok", "diverged", "failed"]
+    for a in AXES:
+        head += [f"RMSE {a} median [rad]", f"RMSE {a} p90 [rad]", f"RMSE {a} worst [rad]"]
+    table1 = markdown_table(head, rows)
+
+    # Paired by point: the same plant, gusts and seed for both controllers.
+    by = {c: {int(p): i for i, p in enumerate(point) if ctrl[i] == c and status[i] == "ok"}
+          for c in CONTROLLERS}  # fmt: skip
+    common = sorted(set(by["impc"]) & set(by["dob_mpc"]))
+    prow = []
+    for metric in ("rmse", "iae"):
+        for a in AXES:
+            v = np.asarray(cols[f"{metric}.{a}"], dtype=float)
+            ri = np.array([v[by["impc"][p]] for p in common])
+            rd = np.array([v[by["dob_mpc"][p]] for p in common])
+            with np.errstate(invalid="ignore", divide="ignore"):  # 0/0 on a run still at rest
+                ratio = rd / ri
+            prow.append(
+                [
+                    f"{metric.upper()} {a}",
+                    str(len(common)),
+                    f"{int(np.sum(rd < ri))} ({np.mean(rd < ri):.0%})",
+                    _g(np.median(ratio)),
+                    f"{_g(ratio.min())}–{_g(ratio.max())}",
+                ]
+            )
+    table2 = markdown_table(
+        [
+            "metric",
+            "points with both runs ok",
+            "points where DOB-MPC is lower",
+            "median ratio DOB-MPC / IMPC",
+            "range of the ratio",
+        ],
+        prow,
+    )
+
+    srows = []
+    for k in keys:
+        x = np.asarray(cols[k], dtype=float)
+        row = [f"`{k}`"]
+        for c in CONTROLLERS:
+            ok = (ctrl == c) & (status == "ok")
+            rho = [_spearman(x[ok], rmse(a)[ok]) for a in AXES]
+            row += ["–" if not np.isfinite(r) else f"{r:+.2f}" for r in rho]
+        srows.append(row)
+    shead = ["varied key"] + [f"{NAMES[c]} ρ(RMSE {a})" for c in CONTROLLERS for a in AXES]
+    table3 = markdown_table(shead, srows)
+    # The key the RMSE follows most closely (largest mean |ρ|) gets its scatter plot shown.
+    strength = {k: np.nanmean(np.abs([float(c) for c in r[1:] if c != "–"] or [np.nan]))
+                for k, r in zip(keys, srows, strict=True)}  # fmt: skip
+    top = max(keys, key=lambda k: -1.0 if np.isnan(strength[k]) else strength[k])
+    import tomllib
+
+    spec = tomllib.loads(STUDY.read_text())["sweep"]
+    n_points = len(set(point.tolist()))
+    return (
+        f"`experiments/sweeps/robustness.toml`: {len(ctrl)} runs ({n_points} points × "
+        f"{len(CONTROLLERS)} controllers), {spec['mode']} expansion with seed {spec['seed']}."
+        "\n\n"
+        f"{table1}\n\n"
+        "RMSE over the whole run of each point, its reference steps included.\n\n"
+        "Paired by point (both controllers face the same plant, gusts and noise):\n\n"
+        f"{table2}\n\n"
+        "Spearman's rank correlation ρ of each controller's RMSE with each varied key over its "
+        "ok runs (+1: the RMSE rises with the key; near 0: the key does not matter):\n\n"
+        f"{table3}\n\n"
+        "![distributions](img/robustness/distributions.png)\n\n"
+        f"Against `{top}`, the key with the strongest rank correlation:\n\n"
+        f"![{top}](img/robustness/{figure_name(top)})"
+    ), top
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the study (resuming), then rewrite the doc block and the figures."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=ROOT / "runs", help="sweep output root")
+    ap.add_argument("--workers", type=int, default=2, help="local Dask workers")
+    args = ap.parse_args(argv)
+    sweep_dir = run_study(args.out, args.workers)
+
+    from trms_sim.sweep import report_plots
+
+    img = DOCS / "img" / "robustness"
+    text, top = summarise(sweep_dir)
+    if img.exists():
+        shutil.rmtree(img)
+    report_plots(sweep_dir, img)
+    # Only the figures the block shows are kept in the repository.
+    keep = {"distributions.png", figure_name(top)}
+    for p in img.iterdir():
+        if p.name not in keep:
+            p.unlink()
+    replace_block(DOCS / "sweeps.md", "robustness-results", text, CMD)
+    print(f"wrote the robustness-results block of docs/sweeps.md and {img}")
+
+
+if __name__ == "__main__":
+    main()
