@@ -60,13 +60,15 @@ def test_every_view_of_the_blueprint_visualises_without_an_error(viewer, recordi
     assert not failing
 
 
-def test_the_tracking_tab_draws_states_references_and_the_rig(viewer, recordings):
+def test_the_tracking_tab_draws_states_references_inputs_and_the_rig(viewer, recordings):
     viewer.open(recordings["dob_mpc"])
     x1 = viewer.wait_drawn("x1 with r1 [rad]", [rc._BLUE, rc._GREY], MIN_PIXELS)
     x2 = viewer.wait_drawn("x2 with r2 [rad]", [rc._RED, rc._GREY], MIN_PIXELS)
+    u1 = viewer.wait_drawn("u1 [N]", [rc._GREEN, rc._GREY], MIN_PIXELS)
     (beam,) = viewer.wait_drawn("Rig", [rc.BEAM_COLOUR], MIN_PIXELS)
     assert min(x1) >= MIN_PIXELS, f"x1 / r1 pixels {x1}"
     assert min(x2) >= MIN_PIXELS, f"x2 / r2 pixels {x2}"
+    assert min(u1) >= MIN_PIXELS, f"u1 applied / commanded pixels {u1}"
     assert beam >= MIN_PIXELS, f"beam pixels {beam}"
 
 

@@ -344,7 +344,9 @@ def _styles_batch(telemetry_entities: tuple[str, ...]) -> pa.RecordBatch:
         for desc, typ, val in (
             (d_name, pa.string(), name),
             (d_col, pa.uint32(), rgba),
-            (d_width, pa.float32(), 1.5),
+            # The applied input is wider: inside the bounds it equals the commanded one, and
+            # drawn at the same width the commanded line hid it.
+            (d_width, pa.float32(), 3.0 if ent.startswith("input/applied/") else 1.5),
         ):
             fields.append(_field(ent, desc, pa.list_(typ)))
             cols.append(pa.array([[val]], pa.list_(typ)))
