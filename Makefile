@@ -45,6 +45,7 @@ docs: $(STAMP)
 	$(BIN)/python -m controllers.impc
 	$(BIN)/python -m trms_sim.reproduction
 	$(BIN)/python docs/generate_robustness.py
+	$(BIN)/python docs/generate_viewer.py
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.run --out benchmarks/results.json --docs docs/performance.md
