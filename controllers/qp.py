@@ -209,6 +209,14 @@ class BoxQP(ABC):
                 return QPStatus.INFEASIBLE
         return None
 
+    def _take_bounds(self, lb: np.ndarray | None, ub: np.ndarray | None) -> bool:
+        """Copy the new bounds given (in place: the solvers hold these arrays); True if any."""
+        if lb is not None:
+            np.copyto(self.lb, lb)
+        if ub is not None:
+            np.copyto(self.ub, ub)
+        return lb is not None or ub is not None
+
     @abstractmethod
     def solve(
         self,
@@ -373,10 +381,7 @@ class DAQPBackend(BoxQP):
         # A non-finite z* needs no test of its own: it makes the result non-finite, which is
         # tested below.
         try:
-            if lb is not None:
-                np.copyto(self.lb, lb)
-            if ub is not None:
-                np.copyto(self.ub, ub)
+            self._take_bounds(lb, ub)
             bu, bl = self._bu, self._bl
             np.subtract(self._bounds, z_unc, out=self._shifted)
             if active is not None or self._cold:
@@ -492,11 +497,7 @@ class OSQPBackend(BoxQP):
         if bad is not None:
             return self._fail(bad)
         try:
-            if lb is not None:
-                np.copyto(self.lb, lb)
-            if ub is not None:
-                np.copyto(self.ub, ub)
-            if lb is not None or ub is not None:
+            if self._take_bounds(lb, ub):
                 self._solver.update(q=f, l=self.lb, u=self.ub)
             else:
                 self._solver.update(q=f)
