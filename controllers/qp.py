@@ -210,7 +210,7 @@ class BoxQP(ABC):
         return None
 
     def _take_bounds(self, lb: np.ndarray | None, ub: np.ndarray | None) -> bool:
-        """Copy the new bounds given (in place: the solvers hold these arrays); True if any."""
+        """Copy the new bounds given into lb, ub (in place: DAQP views them); True if any."""
         if lb is not None:
             np.copyto(self.lb, lb)
         if ub is not None:
