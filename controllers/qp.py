@@ -19,9 +19,9 @@ and DAQP is fastest in that form: in δ = z − z* the problem is
     subject to  lb − z* <= δ <= ub − z*
 
 so from one solve to the next only the bounds move. Set up without a linear term, DAQP absorbs
-new bounds with a copy, where a new f costs it a triangular solve with a division per element
-(``docs/impc.md`` gives the measured difference). The optimum is z* + δ*, and the bound
-multipliers are the same in both forms (H δ + λ = 0 is H z + f + λ = 0).
+new bounds with a copy, where a new f costs it a triangular solve with a division per element.
+The optimum is z* + δ*, and the bound multipliers are the same in both forms (H δ + λ = 0 is
+H z + f + λ = 0).
 
 Backends:
 
