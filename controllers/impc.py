@@ -369,8 +369,9 @@ class IMPC(Controller):
         )
         daqp_primal_tol: _Pos = Field(
             1e-9,
-            description="DAQP primal feasibility tolerance, in its scaled bound units; DAQP's "
-            "own default 1e-6 lets a plan settle up to about 1e-6 N off the optimum [1]",
+            description="DAQP primal feasibility tolerance, in its scaled bound units (DAQP's "
+            "own default is 1e-6): a plan that violates a bound by less is accepted, and the "
+            "projection onto the bounds then moves it off the optimum by up to that much [1]",
         )
         osqp_eps_abs: _Pos = Field(
             1e-6, description="OSQP absolute tolerance [cost-gradient units]"
