@@ -1,9 +1,11 @@
-"""Run the shipped robustness study and write its results into docs/sweeps.md.
+"""Run the shipped Monte Carlo studies and write their results into docs/sweeps.md.
 
 ``python docs/generate_robustness.py [--out runs] [--workers N]`` runs
-``experiments/sweeps/robustness.toml`` on a local Dask cluster (runs already done under
-``<out>/robustness`` are kept: the sweep resumes), then writes the generated block
-``robustness-results`` of ``docs/sweeps.md`` and the figures of ``docs/img/robustness/``.
+``experiments/sweeps/robustness.toml`` (the gust scenario with its reference steps) and
+``experiments/sweeps/gust_rejection.toml`` (regulation at x_d under the gusts, with the
+offset-free DOB-MPC as a third controller) on a local Dask cluster (runs already done under
+``<out>/<study>`` are kept: a sweep resumes), then writes the generated blocks
+``<study>-results`` of ``docs/sweeps.md`` and the figures of ``docs/img/<study>/``.
 
 What the block holds, all computed from ``results.parquet``:
 
@@ -27,20 +29,22 @@ from trms_sim.docgen import markdown_table, replace_block
 
 DOCS = Path(__file__).resolve().parent
 ROOT = DOCS.parent
-STUDY = ROOT / "experiments" / "sweeps" / "robustness.toml"
+STUDIES = {
+    name: ROOT / "experiments" / "sweeps" / f"{name}.toml"
+    for name in ("robustness", "gust_rejection")
+}
 CMD = "python docs/generate_robustness.py"
-CONTROLLERS = ("impc", "dob_mpc")
-NAMES = {"impc": "IMPC", "dob_mpc": "DOB-MPC"}
+NAMES = {"impc": "IMPC", "dob_mpc": "DOB-MPC", "dob_mpc_offset_free": "DOB-MPC (offset-free)"}
 AXES = ("x1", "x2")
 
 
-def run_study(out: Path, workers: int) -> Path:
-    """Run (or resume) the robustness sweep under ``out``; return its folder."""
+def run_study(study: Path, out: Path, workers: int) -> Path:
+    """Run (or resume) the sweep ``study`` under ``out``; return its folder."""
     from distributed import Client
 
     from trms_sim.sweep import load_sweep, run_sweep, start_local_cluster
 
-    sweep = load_sweep(STUDY)
+    sweep = load_sweep(study)
     with start_local_cluster(workers) as cluster, Client(cluster) as client:
         result = run_sweep(sweep, out, client=client)
     return result.results_parquet.parent
@@ -66,12 +70,13 @@ def figure_name(key: str) -> str:
     return f"vs_{_safe_name(key)}.png"
 
 
-def summarise(sweep_dir: Path) -> tuple[str, str]:
-    """Return the Markdown of the results block and the most influential varied key."""
+def summarise(sweep_dir: Path, study: Path) -> tuple[str, str]:
+    """Return the Markdown of a study's results block and its most influential varied key."""
     from trms_sim.sweep import read_results
 
     cols, meta = read_results(sweep_dir)
     ctrl = np.asarray(cols["controller"])
+    labels = list(dict.fromkeys(ctrl.tolist()))  # the study's controllers, in table order
     status = np.asarray(cols["status"])
     point = np.asarray(cols["point"])
     keys = list(meta["keys"])
@@ -80,11 +85,11 @@ def summarise(sweep_dir: Path) -> tuple[str, str]:
         return np.asarray(cols[f"rmse.{a}"], dtype=float)
 
     rows = []
-    for c in CONTROLLERS:
+    for c in labels:
         sel = ctrl == c
         ok = sel & (status == "ok")
         row = [
-            NAMES[c],
+            NAMES.get(c, c),
             str(int(sel.sum())),
             str(int(ok.sum())),
             str(int((sel & (status == "diverged")).sum())),
@@ -99,33 +104,38 @@ def summarise(sweep_dir: Path) -> tuple[str, str]:
         head += [f"RMSE {a} median [rad]", f"RMSE {a} p90 [rad]", f"RMSE {a} worst [rad]"]
     table1 = markdown_table(head, rows)
 
-    # Paired by point: the same plant, gusts and seed for both controllers.
+    # Paired by point: every controller of a point faces the same plant, gusts and seed.
     by = {c: {int(p): i for i, p in enumerate(point) if ctrl[i] == c and status[i] == "ok"}
-          for c in CONTROLLERS}  # fmt: skip
-    common = sorted(set(by["impc"]) & set(by["dob_mpc"]))
+          for c in labels}  # fmt: skip
     prow = []
-    for metric in ("rmse", "iae"):
-        for a in AXES:
-            v = np.asarray(cols[f"{metric}.{a}"], dtype=float)
-            ri = np.array([v[by["impc"][p]] for p in common])
-            rd = np.array([v[by["dob_mpc"][p]] for p in common])
-            with np.errstate(invalid="ignore", divide="ignore"):  # 0/0 on a run still at rest
-                ratio = rd / ri
-            prow.append(
-                [
-                    f"{metric.upper()} {a}",
-                    str(len(common)),
-                    f"{int(np.sum(rd < ri))} ({np.mean(rd < ri):.0%})",
-                    _g(np.median(ratio)),
-                    f"{_g(ratio.min())}–{_g(ratio.max())}",
-                ]
-            )
+    for c in labels:
+        if c == "impc":
+            continue
+        common = sorted(set(by["impc"]) & set(by[c]))
+        for metric in ("rmse", "iae"):
+            for a in AXES:
+                v = np.asarray(cols[f"{metric}.{a}"], dtype=float)
+                ri = np.array([v[by["impc"][p]] for p in common])
+                rc = np.array([v[by[c][p]] for p in common])
+                with np.errstate(invalid="ignore", divide="ignore"):  # 0/0: a run at rest
+                    ratio = rc / ri
+                prow.append(
+                    [
+                        NAMES.get(c, c),
+                        f"{metric.upper()} {a}",
+                        str(len(common)),
+                        f"{int(np.sum(rc < ri))} ({np.mean(rc < ri):.0%})",
+                        _g(np.median(ratio)),
+                        f"{_g(ratio.min())}–{_g(ratio.max())}",
+                    ]
+                )
     table2 = markdown_table(
         [
+            "controller",
             "metric",
             "points with both runs ok",
-            "points where DOB-MPC is lower",
-            "median ratio DOB-MPC / IMPC",
+            "points where it is lower than IMPC",
+            "median ratio to IMPC",
             "range of the ratio",
         ],
         prow,
@@ -135,12 +145,12 @@ def summarise(sweep_dir: Path) -> tuple[str, str]:
     for k in keys:
         x = np.asarray(cols[k], dtype=float)
         row = [f"`{k}`"]
-        for c in CONTROLLERS:
+        for c in labels:
             ok = (ctrl == c) & (status == "ok")
             rho = [_spearman(x[ok], rmse(a)[ok]) for a in AXES]
             row += ["–" if not np.isfinite(r) else f"{r:+.2f}" for r in rho]
         srows.append(row)
-    shead = ["varied key"] + [f"{NAMES[c]} ρ(RMSE {a})" for c in CONTROLLERS for a in AXES]
+    shead = ["varied key"] + [f"{NAMES.get(c, c)} ρ(RMSE {a})" for c in labels for a in AXES]
     table3 = markdown_table(shead, srows)
     # The key the RMSE follows most closely (largest mean |ρ|) gets its scatter plot shown.
     strength = {k: np.nanmean(np.abs([float(c) for c in r[1:] if c != "–"] or [np.nan]))
@@ -148,47 +158,50 @@ def summarise(sweep_dir: Path) -> tuple[str, str]:
     top = max(keys, key=lambda k: -1.0 if np.isnan(strength[k]) else strength[k])
     import tomllib
 
-    spec = tomllib.loads(STUDY.read_text())["sweep"]
+    spec = tomllib.loads(study.read_text())["sweep"]
     n_points = len(set(point.tolist()))
+    img = f"img/{study.stem}"
     return (
-        f"`experiments/sweeps/robustness.toml`: {len(ctrl)} runs ({n_points} points × "
-        f"{len(CONTROLLERS)} controllers), {spec['mode']} expansion with seed {spec['seed']}."
+        f"`experiments/sweeps/{study.name}`: {len(ctrl)} runs ({n_points} points × "
+        f"{len(labels)} controllers), {spec['mode']} expansion with seed {spec['seed']}."
         "\n\n"
         f"{table1}\n\n"
-        "RMSE over the whole run of each point, its reference steps included.\n\n"
-        "Paired by point (both controllers face the same plant, gusts and noise):\n\n"
+        "RMSE and IAE are over the whole run of each point. Paired by point against the IMPC "
+        "(the controllers of a point face the same plant, gusts and noise):\n\n"
         f"{table2}\n\n"
         "Spearman's rank correlation ρ of each controller's RMSE with each varied key over its "
         "ok runs (+1: the RMSE rises with the key; near 0: the key does not matter):\n\n"
         f"{table3}\n\n"
-        "![distributions](img/robustness/distributions.png)\n\n"
+        f"![distributions]({img}/distributions.png)\n\n"
         f"Against `{top}`, the key with the strongest rank correlation:\n\n"
-        f"![{top}](img/robustness/{figure_name(top)})"
+        f"![{top}]({img}/{figure_name(top)})"
     ), top
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Run the study (resuming), then rewrite the doc block and the figures."""
+    """Run the studies (resuming), then rewrite their doc blocks and figures."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=ROOT / "runs", help="sweep output root")
     ap.add_argument("--workers", type=int, default=2, help="local Dask workers")
     args = ap.parse_args(argv)
-    sweep_dir = run_study(args.out, args.workers)
 
     from trms_sim.sweep import report_plots
 
-    img = DOCS / "img" / "robustness"
-    text, top = summarise(sweep_dir)
-    if img.exists():
-        shutil.rmtree(img)
-    report_plots(sweep_dir, img)
-    # Only the figures the block shows are kept in the repository.
-    keep = {"distributions.png", figure_name(top)}
-    for p in img.iterdir():
-        if p.name not in keep:
-            p.unlink()
-    replace_block(DOCS / "sweeps.md", "robustness-results", text, CMD)
-    print(f"wrote the robustness-results block of docs/sweeps.md and {img}")
+    for name, study in STUDIES.items():
+        sweep_dir = run_study(study, args.out, args.workers)
+        img = DOCS / "img" / name
+        text, top = summarise(sweep_dir, study)
+        if img.exists():
+            shutil.rmtree(img)
+        report_plots(sweep_dir, img)
+        # Only the figures the block shows are kept in the repository.
+        keep = {"distributions.png", figure_name(top)}
+        for p in img.iterdir():
+            if p.name not in keep:
+                p.unlink()
+        block = f"{name.replace('_', '-')}-results"
+        replace_block(DOCS / "sweeps.md", block, text, CMD)
+        print(f"wrote the {block} block of docs/sweeps.md and {img}")
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +31,9 @@ def test_every_shipped_experiment_validates_and_runs_for_a_short_duration(path, 
     res = trms("run", path, "--out", tmp_path, "--duration", "0.3", "--quiet", "--no-record")
     assert res.exit_code == 0, res.output
     doc = json.loads((tmp_path / path.stem / "metrics.json").read_text())
-    assert set(doc["controllers"]) == {"impc", "dob_mpc"}
+    # One result per [[controllers]] entry of the file, by its label (the type by default).
+    entries = tomllib.loads(path.read_text())["controllers"]
+    assert set(doc["controllers"]) == {c.get("label", c["type"]) for c in entries}
     for m in doc["controllers"].values():
         assert m["status"] == "ok" and m["duration_s"] == pytest.approx(0.3)
         assert np.isfinite(m["rmse"]["x1"]) and np.isfinite(m["rmse"]["x2"])

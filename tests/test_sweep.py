@@ -377,9 +377,10 @@ def test_the_robustness_summary_counts_and_pairs_the_runs_of_the_table(tmp_path)
     )
     gen = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(gen)
-    sw = load_sweep(gen.STUDY, ["run.duration_s=1.0"], limit=8)  # 4 points x 2 controllers
+    study = gen.STUDIES["robustness"]
+    sw = load_sweep(study, ["run.duration_s=1.0"], limit=8)  # 4 points x 2 controllers
     result = run_sweep(sw, tmp_path)
-    text, top = gen.summarise(result.results_parquet.parent)
+    text, top = gen.summarise(result.results_parquet.parent, study)
     # The independent count, from the per-run JSON records; a point's two runs share its seed.
     runs = result.results_parquet.parent / "runs"
     recs = [json.loads(p.read_text()) for p in runs.glob("*.json")]
@@ -388,7 +389,7 @@ def test_the_robustness_summary_counts_and_pairs_the_runs_of_the_table(tmp_path)
     pts = sorted({p for _, p in ok if ("impc", p) in ok and ("dob_mpc", p) in ok})
     for a in ("x1", "x2"):
         lower = sum(ok[("dob_mpc", p)][a] < ok[("impc", p)][a] for p in pts)
-        assert f"| RMSE {a} | {len(pts)} | {lower} ({lower / len(pts):.0%}) |" in text
+        assert f"| DOB-MPC | RMSE {a} | {len(pts)} | {lower} ({lower / len(pts):.0%}) |" in text
     n_ok = {c: sum(1 for k in ok if k[0] == c) for c in ("impc", "dob_mpc")}
     assert f"| IMPC | 4 | {n_ok['impc']} |" in text
     assert f"| DOB-MPC | 4 | {n_ok['dob_mpc']} |" in text
