@@ -615,21 +615,16 @@ class IMPC(Controller):
         status = QPStatus.UNCONSTRAINED
         iterations = 0
         failed = False
-        if (
+        # With one bound for all of U, one test covers every block in the common case where
+        # all unconstrained optima are feasible; else each block is tested on its own.
+        all_in = (
             self._shortcut
             and self._all_uniform
             and U[U.argmax()] <= self._hi
             and U[U.argmin()] >= self._lo
-        ):
-            # Every block's unconstrained optimum is feasible (the common case): one test.
-            for blk in self._blocks:
-                blk.warm = False
-                blk.state = _SHORTCUT
-            blocks = ()
-        else:
-            blocks = self._blocks
-        for blk in blocks:
-            if self._shortcut and blk.feasible():
+        )
+        for blk in self._blocks:
+            if self._shortcut and (all_in or blk.feasible()):
                 blk.warm = False
                 blk.state = _SHORTCUT
                 continue

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import shutil
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -141,23 +142,22 @@ def summarise(sweep_dir: Path, study: Path) -> tuple[str, str]:
         prow,
     )
 
-    srows = []
+    srows, strength = [], {}
     for k in keys:
         x = np.asarray(cols[k], dtype=float)
-        row = [f"`{k}`"]
-        for c in labels:
-            ok = (ctrl == c) & (status == "ok")
-            rho = [_spearman(x[ok], rmse(a)[ok]) for a in AXES]
-            row += ["–" if not np.isfinite(r) else f"{r:+.2f}" for r in rho]
-        srows.append(row)
+        rho = [
+            _spearman(x[ok], rmse(a)[ok])
+            for c in labels
+            for ok in [(ctrl == c) & (status == "ok")]
+            for a in AXES
+        ]
+        srows.append([f"`{k}`"] + ["–" if not np.isfinite(r) else f"{r:+.2f}" for r in rho])
+        finite = [abs(r) for r in rho if np.isfinite(r)]
+        strength[k] = float(np.mean(finite)) if finite else -1.0
     shead = ["varied key"] + [f"{NAMES.get(c, c)} ρ(RMSE {a})" for c in labels for a in AXES]
     table3 = markdown_table(shead, srows)
     # The key the RMSE follows most closely (largest mean |ρ|) gets its scatter plot shown.
-    strength = {k: np.nanmean(np.abs([float(c) for c in r[1:] if c != "–"] or [np.nan]))
-                for k, r in zip(keys, srows, strict=True)}  # fmt: skip
-    top = max(keys, key=lambda k: -1.0 if np.isnan(strength[k]) else strength[k])
-    import tomllib
-
+    top = max(keys, key=lambda k: strength[k])
     spec = tomllib.loads(study.read_text())["sweep"]
     n_points = len(set(point.tolist()))
     img = f"img/{study.stem}"
