@@ -9,6 +9,7 @@ Python API and the sweeps all run through this function.
 from __future__ import annotations
 
 import math
+import operator
 import time
 from collections import deque
 from collections.abc import Callable
@@ -194,14 +195,18 @@ def run_closed_loop(
         prediction_y=PY if n_pred else None,
         prediction_Ts=float(control_period_s) if n_pred else None,
     )
-    tel_block = np.full((m, len(tel_names)), np.nan)
     chunk = max(1, int(round(chunk_s / dt)))
     if recorder is not None:
         recorder.start(traj, plant.model)
 
-    # Local names: attribute look-ups dominate a 1 kHz Python loop.
+    # Per step the loop appends Python objects to lists (a list append costs a fraction of a
+    # numpy row assignment) and turns each chunk into the trajectory's arrays in a few
+    # vectorised calls: the state as MuJoCo's whole qpos and qvel (x, and on the rig the
+    # rotor angles and speeds, are columns of them), and the hinges' acceleration as
+    # integrated, (v_{k+1} − v_k)/h, from consecutive velocities. Every float is copied, never
+    # recomputed differently, so the arrays hold what per-step assignment would (bit for bit).
     d = plant.data
-    qpos_adr, dof_adr = buf.x12_index, buf.x34_index
+    qpos_adr, dof_adr = plant.qpos_adr, plant.dof_adr
     n_stored = 0  # predictions stored
     w_idx, a_idx = buf.rotor_speed_index, buf.rotor_angle_index
     volt = buf.motor_voltage if buf.motor_voltage is not None else np.zeros(2)
@@ -215,56 +220,132 @@ def run_closed_loop(
         traj.y,
         traj.compute_time_s,
     )
+    TEL = np.full((m, len(tel_names)), np.nan)
     warnings = [d.warning[w] for w in _BAD_WARNINGS]
-    # The plant's internal buffers, read in place; d_true is computed per chunk, vectorised.
-    u_applied, qacc_last, thrust = buf.u_applied, buf.qacc_start, buf.thrust
+    u_applied, thrust = buf.u_applied, buf.thrust
     qpos, qvel = buf.qpos, buf.qvel
-    QACC = np.full((n, 2), np.nan)
+    i1, i2 = (int(i) for i in qpos_adr)
+    j3, j4 = (int(i) for i in dof_adr)
     has_dist = bool(plant.disturbances)
     lim1, lim2, limv = limits.max_abs_x1_rad, limits.max_abs_x2_rad, limits.max_abs_rate_rad_s
     perf = time.perf_counter
-    u = np.zeros(2)
+    t_list = t.tolist()  # Python floats for the controller's t and the failure messages
+    n_tel = len(tel_names)
+    # One C call per control instant gathers the telemetry in its declared order.
+    gather = operator.itemgetter(*tel_names) if n_tel > 1 else None
+    name0 = tel_names[0] if n_tel == 1 else None
+    # Per-step rows of the current chunk, from physics step `done` on (qp/qv one row ahead:
+    # the state at the step after the chunk closes its last acceleration).
+    qp_rows: list[list[float]] = []
+    qv_rows: list[list[float]] = []
+    uc_rows: list[list[float]] = []
+    ua_rows: list[list[float]] = []
+    th_rows: list[list[float]] = []
+    vo_rows: list[list[float]] = []
+    tau_rows: list[np.ndarray] = []
+    # Per-control-instant rows from control instant `j_done` on.
+    y_rows: list[np.ndarray] = []
+    ct_rows: list[float] = []
+    tel_rows: list[Any] = []
+
+    def flush(upto: int, v_next: list[float] | None) -> None:
+        """Move steps [done, upto) and control instants [j_done, j) into the arrays."""
+        nonlocal done, j_done
+        c = upto - done
+        if c > 0:
+            rows = slice(done, upto)
+            qp = np.array(qp_rows[:c])
+            qv_list = qv_rows[: c + 1] if v_next is None else [*qv_rows[:c], v_next]
+            qv = np.array(qv_list)
+            X[rows, :2] = qp[:, qpos_adr]
+            X[rows, 2:] = qv[:c, dof_adr]
+            U_cmd[rows] = uc_rows[:c]
+            U_app[rows] = ua_rows[:c]
+            TH[rows] = th_rows[:c]
+            qacc = (qv[1:, dof_adr] - qv[:-1, dof_adr]) / dt
+            if has_dist:
+                TAU[rows] = tau_rows[:c]
+                del tau_rows[:c]
+            if rotors:
+                OMEGA[rows] = qv[:c, w_idx]
+                ANGLE[rows] = qp[:, a_idx]
+                VOLT[rows] = vo_rows[:c]
+                del vo_rows[:c]
+            D[rows] = plant.disturbance_from(qacc, X[rows], U_app[rows])
+            for rows_list in (qp_rows, qv_rows, uc_rows, ua_rows, th_rows):
+                del rows_list[:c]
+            done = upto
+        cj = j - j_done
+        if cj > 0:
+            ctrl_rows = slice(j_done, j)
+            Y[ctrl_rows] = y_rows[:cj]
+            CT[ctrl_rows] = ct_rows[:cj]
+            if n_tel:
+                TEL[ctrl_rows] = tel_rows[:cj] if n_tel > 1 else np.array(tel_rows[:cj])[:, None]
+                for i, name in enumerate(tel_names):
+                    traj.telemetry[name][ctrl_rows] = TEL[ctrl_rows, i]
+                if planner is not None and "cost" in traj.telemetry:
+                    # A controller that declares its cost as telemetry reports it at every call.
+                    COST[ctrl_rows] = traj.telemetry["cost"][ctrl_rows]
+            del y_rows[:cj], ct_rows[:cj], tel_rows[:cj]
+            j_done = j
+
+    ul = [0.0, 0.0]  # the held command (u1, u2) [N], as Python floats
     failure: str | None = None
     sent = 0  # physics steps handed to the recorder
-    done = 0  # physics steps whose d_true is computed
+    done = 0  # physics steps moved into the arrays
+    j_done = 0  # control instants moved into the arrays
+    next_ctrl = 0  # the next control instant, in physics steps
     k = 0
     j = 0
     try:
         for k in range(n):
-            xk = X[k]
-            xk[:2] = qpos[qpos_adr]
-            xk[2:] = qvel[dof_adr]
-            if rotors:
-                OMEGA[k] = qvel[w_idx]
-                ANGLE[k] = qpos[a_idx]
-            x1, x2, x3, x4 = xk.tolist()  # Python floats: cheaper to compare than numpy scalars
+            qp_k = qpos.tolist()
+            qv_k = qvel.tolist()
+            qp_rows.append(qp_k)
+            qv_rows.append(qv_k)
+            if k - done == chunk:
+                # The chunk [done, k) is complete (its last acceleration needs this state).
+                flush(k, None)
+                if recorder is not None:
+                    recorder.log(traj, sent, k)
+                    sent = k
+                if progress is not None:
+                    progress(k, n)
+            x1 = qp_k[i1]  # Python floats: cheaper to compare than numpy scalars
+            x2 = qp_k[i2]
+            x3 = qv_k[j3]
+            x4 = qv_k[j4]
             if not (abs(x1) <= lim1 and abs(x2) <= lim2 and abs(x3) <= limv and abs(x4) <= limv):
-                failure = runaway_cause(t[k], xk, limits)
+                failure = runaway_cause(t_list[k], np.array([x1, x2, x3, x4]), limits)
                 break
-            if k % period == 0:
+            if k == next_ctrl:
+                next_ctrl += period
                 y = plant.measure()
                 t0 = perf()
                 try:
-                    u_out = controller.step(t[k], y, r[k])
+                    u_out = controller.step(t_list[k], y, r[k])
                 except Exception as exc:  # a controller bug must not lose the run so far
                     failure = (
-                        f"t = {t[k]:.3f} s: the controller raised {exc.__class__.__name__}: {exc}"
+                        f"t = {t_list[k]:.3f} s: the controller raised "
+                        f"{exc.__class__.__name__}: {exc}"
                     )
                     break
+                ct = perf() - t0
                 checked = _as_input(u_out)
                 if isinstance(checked, str):  # wrong shape or type: a controller bug too
-                    failure = f"t = {t[k]:.3f} s: the controller returned {checked}"
+                    failure = f"t = {t_list[k]:.3f} s: the controller returned {checked}"
                     break
-                u_new = checked
-                CT[j] = perf() - t0
-                lag = math.ceil(CT[j] / dt) if measured else fixed_lag
+                lag = math.ceil(ct / dt) if measured else fixed_lag
                 if lag == 0:
-                    u = u_new
+                    ul = checked.tolist()
                 else:
-                    pending.append((k + lag, np.array(u_new, dtype=float)))
-                Y[j] = y
-                tel = controller.telemetry()
-                tel_block[j] = [tel[name] for name in tel_names]
+                    pending.append((k + lag, checked.tolist()))
+                y_rows.append(y)
+                ct_rows.append(ct)
+                if n_tel:
+                    tel = controller.telemetry()
+                    tel_rows.append(gather(tel) if gather is not None else tel[name0])
                 if estimator is not None:
                     XH[j] = estimator.x_hat
                     if has_d_hat:
@@ -279,50 +360,36 @@ def run_closed_loop(
                         n_stored += 1
                 j += 1
             while pending and pending[0][0] <= k:
-                u = pending.popleft()[1]
-            U_cmd[k] = u
+                ul = pending.popleft()[1]
+            uc_rows.append(ul)
             if has_dist:
-                TAU[k] = plant.external_torque()
+                tau_rows.append(plant.external_torque())
             try:
-                plant.step(u)
+                plant.step(ul)
             except ValueError as exc:
-                failure = f"t = {t[k]:.3f} s: the controller returned an invalid input: {exc}"
-                break
-            U_app[k] = u_applied
-            QACC[k] = qacc_last
-            TH[k] = thrust
-            if rotors:
-                VOLT[k] = volt
-            if warnings[0].number or warnings[1].number or warnings[2].number:
-                failure = f"t = {t[k]:.3f} s: MuJoCo reported an unstable simulation"
-                break
-            if (k + 1) % chunk == 0:
-                _flush(traj, tel_block, tel_names, j)
-                if planner is not None and "cost" in traj.telemetry:
-                    COST[:j] = traj.telemetry["cost"][:j]
-                D[done : k + 1] = plant.disturbance_from(
-                    QACC[done : k + 1], X[done : k + 1], U_app[done : k + 1]
+                failure = (
+                    f"t = {t_list[k]:.3f} s: the controller returned an invalid input: {exc}"
                 )
-                done = k + 1
-                if recorder is not None:
-                    recorder.log(traj, sent, k + 1)
-                    sent = k + 1
-                if progress is not None:
-                    progress(k + 1, n)
+                break
+            ua_rows.append(u_applied.tolist())
+            th_rows.append(thrust.tolist())
+            if rotors:
+                vo_rows.append(volt.tolist())
+            if warnings[0].number or warnings[1].number or warnings[2].number:
+                failure = f"t = {t_list[k]:.3f} s: MuJoCo reported an unstable simulation"
+                break
         else:
             k = n
     finally:
-        # Whatever happened, keep (and record) everything up to the last completed step.
+        # Whatever happened, keep (and record) everything up to the last completed step. A
+        # run that ended normally has the final velocity still to read; one that stopped at
+        # step k read the state at k at the top of that iteration.
         stop = k
-        _flush(traj, tel_block, tel_names, j)
-        if planner is not None and "cost" in traj.telemetry:
-            # A controller that declares its cost as telemetry reports it at every call.
-            COST[:j] = traj.telemetry["cost"][:j]
+        flush(stop, qvel.tolist() if stop == n else None)
         if n_pred and n_stored < n_pred:  # plans never made (None, or the run ended early)
             traj.prediction_t = PT[:n_stored]
             traj.prediction_u = PU[:n_stored]
             traj.prediction_y = PY[:n_stored]
-        D[done:stop] = plant.disturbance_from(QACC[done:stop], X[done:stop], U_app[done:stop])
         if failure is not None or stop < n:
             traj = traj.truncated(stop)
             traj.status = "diverged"
@@ -354,11 +421,6 @@ def _as_input(u: Any) -> np.ndarray | str:
     if arr.shape != (2,):
         return f"u of shape {arr.shape}, expected (2,)"
     return arr
-
-
-def _flush(traj: Trajectory, block: np.ndarray, names: list[str], j: int) -> None:
-    for i, name in enumerate(names):
-        traj.telemetry[name][:j] = block[:j, i]
 
 
 def runaway_cause(t: float, x: np.ndarray, lim: DivergenceLimits) -> str:

@@ -320,7 +320,12 @@ class Plant:
         # The thrusts delivered over the last step [N] (a view: the loop reads it every step).
         self._thrust_view: np.ndarray = d.actuator_force[_as_index(np.array(self._act))]
         self._limits = (*map(float, self.ctrl_low), *map(float, self.ctrl_high))
-        self._x_start = np.full(4, np.nan)
+        self._start: tuple[list[float], list[float]] | None = None  # (qpos, qvel) at step start
+        self._qadr = (int(self.qpos_adr[0]), int(self.qpos_adr[1]))
+        self._dofs = (int(self.dof_adr[0]), int(self.dof_adr[1]))
+        # The timestep, read once: the constructor fixes it (``timestep_s``), and reading
+        # ``model.opt.timestep`` costs two attribute look-ups per physics step.
+        self._h = float(m.opt.timestep)
         self._u_applied = np.zeros(2)
         self._qacc_start = np.full(2, np.nan)
         rig_ = self.rig
@@ -354,8 +359,8 @@ class Plant:
 
     @property
     def timestep(self) -> float:
-        """Physics timestep [s]."""
-        return float(self.model.opt.timestep)
+        """Physics timestep [s] (fixed at construction)."""
+        return self._h
 
     def physical_params(self) -> TRMSParams:
         """Return the plant's actual parameters (Table 1 with the mismatch applied).
@@ -426,7 +431,7 @@ class Plant:
         self._dist_cache = np.zeros((0, m.nv))
         self._dist_k0 = 0
         self._k = 0
-        self._x_start[:] = np.nan
+        self._start = None
         self._u_applied[:] = 0.0
         self._qacc_start[:] = np.nan
         if self.rig is not None:
@@ -561,19 +566,38 @@ class Plant:
             # The rig's software: delay, inverse thrust map, voltage; then thrust and drag.
             u0, u1 = rig.delayed(u0, u1)
             rig.apply(self.data, u0, u1)
-        # Keep the step's start state: the true lumped disturbance is evaluated there.
-        self._x_start[:2] = self._qpos[self._qsl]
-        self._x_start[2:] = self._qvel[self._dsl]
-        self._u_applied[0] = u0
-        self._u_applied[1] = u1
+        # Keep the step's start state (the true lumped disturbance is evaluated there) as
+        # Python floats: two ``tolist`` calls cost a fraction of numpy slice copies at 1 kHz.
+        q0 = self._qpos.tolist()
+        v0 = self._qvel.tolist()
+        self._start = (q0, v0)
+        ua = self._u_applied
+        ua[0] = u0
+        ua[1] = u1
         mujoco.mj_step2(self.model, self.data)
         # The hinges' acceleration as integrated, (v_{k+1} − v_k)/h, not MuJoCo's explicit q̈:
         # with implicit damping the velocity step is h (M + h D)⁻¹ M q̈, short of h q̈ by
         # h·(h b/I)·a, and the discrete model the observers are built on (x_{k+1} = G x_k +
         # H u_k + B_dd d_k) is matched by the step the plant actually took (docs/model.md).
-        self._qacc_start[:] = (self._qvel[self._dsl] - self._x_start[2:]) / self.timestep
+        # Scalar IEEE arithmetic: bit for bit what numpy's vectorised form gives.
+        v1 = self._qvel.tolist()
+        j0, j1 = self._dofs
+        h = self._h
+        qa = self._qacc_start
+        qa[0] = (v1[j0] - v0[j0]) / h
+        qa[1] = (v1[j1] - v0[j1]) / h
         self._k += 1
         mujoco.mj_step1(self.model, self.data)
+
+    @property
+    def _x_start(self) -> np.ndarray:
+        """The state (x1, x2, x3, x4) at the last step's start; NaN before the first step."""
+        if self._start is None:
+            return np.full(4, np.nan)
+        q0, v0 = self._start
+        i0, i1 = self._qadr
+        j0, j1 = self._dofs
+        return np.array([q0[i0], q0[i1], v0[j0], v0[j1]])
 
     @property
     def u_applied(self) -> np.ndarray:
