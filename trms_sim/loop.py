@@ -367,9 +367,7 @@ def run_closed_loop(
             try:
                 plant.step(ul)
             except ValueError as exc:
-                failure = (
-                    f"t = {t_list[k]:.3f} s: the controller returned an invalid input: {exc}"
-                )
+                failure = f"t = {t_list[k]:.3f} s: the controller returned an invalid input: {exc}"
                 break
             ua_rows.append(u_applied.tolist())
             th_rows.append(thrust.tolist())
