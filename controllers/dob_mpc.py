@@ -629,6 +629,8 @@ class DOBMPC(Controller[DOBMPCParams]):
             self.gain_matrix[:, : self._nz], self.K_r, nom.u_min, nom.u_max
         )
         self._control = obs.control
+        self._w = np.zeros(self._nz + nom.p)  # [x̂; d̂; r] for the step's cost
+        self._r_now = obs.buffer[obs.slice_aux]  # r as the law read it (a view)
         self._telemetry: dict[str, float] = dict.fromkeys(_TELEMETRY_KEYS, 0.0)
         self._t = 0.0
         self._stepped = False
@@ -759,23 +761,31 @@ class DOBMPC(Controller[DOBMPCParams]):
 
     # ------------------------------------------------------------------ telemetry
     def _fill_telemetry(self) -> None:
+        # Every control call, so Python floats from a few ``tolist`` calls: per-entry
+        # ``float(v[i])`` costs a numpy scalar each.
         obs = self.observer
         v = self._used()
-        tel, u_un, u, inn = self._telemetry, obs.u_unsat, obs.u, obs.innovation
-        tel["x_hat/x1"] = float(v[0])
-        tel["x_hat/x2"] = float(v[1])
-        tel["x_hat/x3"] = float(v[2])
-        tel["x_hat/x4"] = float(v[3])
+        tel = self._telemetry
+        z = v.tolist()
+        u_un = obs.u_unsat.tolist()
+        u = obs.u.tolist()
+        inn = obs.innovation.tolist()
+        tel["x_hat/x1"] = z[0]
+        tel["x_hat/x2"] = z[1]
+        tel["x_hat/x3"] = z[2]
+        tel["x_hat/x4"] = z[3]
         nx = self._nx
-        tel["d_hat/d1"] = float(v[nx])
-        tel["d_hat/d2"] = float(v[nx + 1])
-        tel["u_unsat/u1"] = float(u_un[0])
-        tel["u_unsat/u2"] = float(u_un[1])
+        tel["d_hat/d1"] = z[nx]
+        tel["d_hat/d2"] = z[nx + 1]
+        tel["u_unsat/u1"] = u_un[0]
+        tel["u_unsat/u2"] = u_un[1]
         tel["saturated"] = float(u_un[0] != u[0] or u_un[1] != u[1])
-        tel["observer/innovation_1"] = float(inn[0])
-        tel["observer/innovation_2"] = float(inn[1])
+        tel["observer/innovation_1"] = inn[0]
+        tel["observer/innovation_2"] = inn[1]
         if self._stepped:
-            w = np.concatenate([v, obs.buffer[obs.slice_aux]])  # [x̂; d̂; r]
+            w = self._w  # [x̂; d̂; r], preallocated
+            w[: self._nz] = v
+            w[self._nz :] = self._r_now
             tel["cost"] = float(w @ self._cost_form @ w)
         else:
             tel["cost"] = math.nan

@@ -546,6 +546,9 @@ class ESO:
         self.u_min = np.asarray(u_min, dtype=float).copy()
         self.u_max = np.asarray(u_max, dtype=float).copy()
         self.u_unsat = np.zeros(self.m)
+        lo = np.broadcast_to(self.u_min, (self.m,)).tolist()
+        hi = np.broadcast_to(self.u_max, (self.m,)).tolist()
+        self._bounds = tuple(zip(range(self.m), lo, hi, strict=True))
         self.u = self.buffer[self.slice_u]
         """The saturated u of the last :meth:`control`, a view of ``buffer`` (the input the
         observer is fed)."""
@@ -576,8 +579,12 @@ class ESO:
         uu, u = self.u_unsat, self.u
         self._law_dot(w, out=uu)
         # Saturate straight into the buffer: the observer gets the input the actuators got.
-        np.minimum(uu, self.u_max, out=u)
-        np.maximum(u, self.u_min, out=u)
+        # Scalar Python for m = 2 costs a third of np.minimum + np.maximum on 2-vectors; a
+        # NaN passes through both forms unchanged.
+        v = uu.tolist()
+        for i, lo, hi in self._bounds:
+            x = v[i]
+            u[i] = hi if x > hi else (lo if x < lo else x)
         self._fused_dot(w, out=self._out)
         self._latest = self._next
         self._corrected = False

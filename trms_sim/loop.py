@@ -126,7 +126,7 @@ def run_closed_loop(
                 f"latency must be 'none', 'measured' or a time >= 0 [s], got {latency!r}"
             )
     fixed_lag = 0 if measured or latency == "none" else math.ceil(float(latency) / dt - 1e-9)
-    pending: deque[tuple[int, np.ndarray]] = deque()  # (step it acts at, command)
+    pending: deque[tuple[int, list[float]]] = deque()  # (step it acts at, command)
     t = np.arange(n) * dt
     r = np.asarray(references(t), dtype=float)
     if r.shape != (n, 2) or not np.all(np.isfinite(r)):
@@ -233,7 +233,7 @@ def run_closed_loop(
     n_tel = len(tel_names)
     # One C call per control instant gathers the telemetry in its declared order.
     gather = operator.itemgetter(*tel_names) if n_tel > 1 else None
-    name0 = tel_names[0] if n_tel == 1 else None
+    name0 = tel_names[0] if n_tel == 1 else ""
     # Per-step rows of the current chunk, from physics step `done` on (qp/qv one row ahead:
     # the state at the step after the chunk closes its last acceleration).
     qp_rows: list[list[float]] = []
@@ -247,6 +247,9 @@ def run_closed_loop(
     y_rows: list[np.ndarray] = []
     ct_rows: list[float] = []
     tel_rows: list[Any] = []
+
+    done = 0  # physics steps moved into the arrays
+    j_done = 0  # control instants moved into the arrays
 
     def flush(upto: int, v_next: list[float] | None) -> None:
         """Move steps [done, upto) and control instants [j_done, j) into the arrays."""
@@ -293,8 +296,6 @@ def run_closed_loop(
     ul = [0.0, 0.0]  # the held command (u1, u2) [N], as Python floats
     failure: str | None = None
     sent = 0  # physics steps handed to the recorder
-    done = 0  # physics steps moved into the arrays
-    j_done = 0  # control instants moved into the arrays
     next_ctrl = 0  # the next control instant, in physics steps
     k = 0
     j = 0
