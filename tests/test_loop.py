@@ -180,3 +180,127 @@ def test_a_list_of_two_numbers_is_a_valid_input():
     traj = run_closed_loop(plant, Recorded(plant.nominal, lambda t: [0.0, 0.0]), zero_refs, 0.05)
     assert traj.status == "ok" and traj.n == 50
     np.testing.assert_array_equal(traj.u_cmd, 0.0)
+
+
+class _Keeper:
+    """A recorder (the loop's RecorderLike) that keeps the trajectory it was sent."""
+
+    def __init__(self):
+        self.traj: Trajectory | None = None
+        self.logged: list[tuple[int, int]] = []
+        self.finished: tuple[str, str | None] | None = None
+
+    def start(self, traj, model=None):
+        self.traj = traj
+
+    def log(self, traj, start, stop):
+        self.traj = traj
+        self.logged.append((start, stop))
+
+    def finish(self, status, failure):
+        self.finished = (status, failure)
+
+    def close(self):
+        pass
+
+
+def _interrupted_run(at_event: int | None):
+    """Run 0.3 s in 50-step chunks; raise KeyboardInterrupt at the loop's ``at_event``-th
+    line event (None: no interrupt).
+
+    Returns (keeper, exception, line events seen, the events that first reached the loop's
+    ``try`` and its ``finally``).
+    """
+    import inspect
+    import linecache
+    import sys
+
+    from trms_sim import loop
+    from trms_sim.loop import __file__ as loop_file
+
+    src, first_line = inspect.getsourcelines(loop.run_closed_loop)
+    try_line = first_line + next(i for i, line in enumerate(src) if line.strip() == "try:")
+    fin_line = first_line + next(i for i, line in enumerate(src) if line.strip() == "stop = k")
+
+    u_of_t = lambda t: np.array([2.0 + np.sin(20 * t), -1.0 + t])  # noqa: E731
+    plant = Plant()
+    keeper = _Keeper()
+    seen = [0, 0, 0]
+    raised: list[int] = []
+
+    def trace(frame, event, arg):
+        if frame.f_code.co_filename != loop_file:
+            return None
+        if event == "line":
+            seen[0] += 1
+            if frame.f_lineno == try_line and not seen[1]:
+                seen[1] = seen[0]
+            if frame.f_lineno == fin_line and not seen[2]:
+                seen[2] = seen[0]
+            if at_event is not None and seen[0] >= at_event and not raised:
+                # Not on a `try:` line: an exception raised there by a trace function skips
+                # the enclosing `finally` in CPython 3.11, an artefact of tracing (a real
+                # signal is delivered at a call or a jump, never at that no-op).
+                if linecache.getline(loop_file, frame.f_lineno).strip() != "try:":
+                    raised.append(seen[0])
+                    raise KeyboardInterrupt
+        return trace
+
+    caught = None
+    sys.settrace(trace)
+    try:
+        run_closed_loop(
+            plant,
+            Recorded(plant.nominal, u_of_t),
+            zero_refs,
+            0.3,
+            x0=[0.1, 0.2, 0.0, 0.0],
+            recorder=keeper,
+            chunk_s=0.05,
+        )
+    except BaseException as exc:  # noqa: BLE001 - the exception is the point
+        caught = exc
+    finally:
+        sys.settrace(None)
+    return keeper, caught, seen[0], seen[1], seen[2]
+
+
+def test_an_interrupt_anywhere_in_the_loop_keeps_a_prefix_of_the_uninterrupted_run():
+    # An interrupt (Ctrl-C, SIGTERM) can arrive at any line, inside a chunk's write into the
+    # arrays included. Whatever it hits, the loop must re-raise the interrupt itself (not a
+    # shape error of half-written buffers), and what it recorded must be the uninterrupted
+    # run's first steps exactly.
+    full, exc, _, first, last = _interrupted_run(None)
+    assert exc is None and full.finished == ("ok", None)
+    ref = full.traj
+    assert ref is not None and ref.n == 300
+    # Every 29th line event: a few hundred interrupt points over the whole run, in the chunk
+    # writes and at the chunk edges as well as in ordinary steps.
+    # From the loop's `try` to its `finally`: before, nothing is computed or recorded;
+    # after, the run is complete (an interrupt in the clean-up is not this test's case).
+    points = range(first + 1, last, 29)
+    assert len(points) > 400
+    for at in points:
+        keeper, exc, *_ = _interrupted_run(at)
+        assert isinstance(exc, KeyboardInterrupt), f"event {at}: {exc!r}"
+        assert keeper.finished is not None and keeper.finished[0] == "diverged"
+        # What the recorder was sent: the rows of its last log call.
+        n = keeper.logged[-1][1] if keeper.logged else 0
+        assert n < ref.n, at
+        tr = keeper.traj
+        assert tr is not None
+        for name in ("x", "u_cmd", "u_applied", "thrust"):
+            assert np.array_equal(getattr(tr, name)[:n], getattr(ref, name)[:n]), (at, name)
+        # d_true is a matrix product over a chunk's rows: a shorter last chunk may sum in
+        # another order (BLAS), so it agrees to round-off, not bit for bit.
+        np.testing.assert_allclose(tr.d_true[:n], ref.d_true[:n], rtol=1e-12, atol=1e-12)
+        m = int(np.searchsorted(tr.ctrl_index, n))
+        assert np.array_equal(tr.y[:m], ref.y[:m]) and np.array_equal(
+            tr.telemetry["calls"][:m], ref.telemetry["calls"][:m]
+        ), at
+        # The recorder was sent consecutive, gap-free ranges ending at the kept length.
+        if keeper.logged:
+            assert keeper.logged[0][0] == 0 and keeper.logged[-1][1] == n
+            assert all(
+                a[1] == b[0] for a, b in zip(keeper.logged[:-1], keeper.logged[1:], strict=True)
+            )

@@ -234,65 +234,49 @@ def run_closed_loop(
     # One C call per control instant gathers the telemetry in its declared order.
     gather = operator.itemgetter(*tel_names) if n_tel > 1 else None
     name0 = tel_names[0] if n_tel == 1 else ""
-    # Per-step rows of the current chunk, from physics step `done` on (qp/qv one row ahead:
-    # the state at the step after the chunk closes its last acceleration).
-    qp_rows: list[list[float]] = []
-    qv_rows: list[list[float]] = []
-    uc_rows: list[list[float]] = []
-    ua_rows: list[list[float]] = []
-    th_rows: list[list[float]] = []
-    vo_rows: list[list[float]] = []
-    tau_rows: list[np.ndarray] = []
-    # Per-control-instant rows from control instant `j_done` on.
-    y_rows: list[np.ndarray] = []
-    ct_rows: list[float] = []
-    tel_rows: list[Any] = []
 
-    done = 0  # physics steps moved into the arrays
-    j_done = 0  # control instants moved into the arrays
+    def flush(ch: _Chunk, upto: int, j_upto: int, v_next: list[float] | None) -> None:
+        """Write steps [ch.start, upto) and control instants [ch.j_start, j_upto) of ``ch``.
 
-    def flush(upto: int, v_next: list[float] | None) -> None:
-        """Move steps [done, upto) and control instants [j_done, j) into the arrays."""
-        nonlocal done, j_done
-        c = upto - done
+        It only writes into the arrays, so running it again on the same chunk (after an
+        interrupt inside it) writes the same values again.
+        """
+        c = upto - ch.start
         if c > 0:
-            rows = slice(done, upto)
-            qp = np.array(qp_rows[:c])
-            qv_list = qv_rows[: c + 1] if v_next is None else [*qv_rows[:c], v_next]
-            qv = np.array(qv_list)
+            rows = slice(ch.start, upto)
+            qp = np.array(ch.qp[:c])
+            qv = np.array([*ch.qv[:c], ch.qv[c] if v_next is None else v_next])
             X[rows, :2] = qp[:, qpos_adr]
             X[rows, 2:] = qv[:c, dof_adr]
-            U_cmd[rows] = uc_rows[:c]
-            U_app[rows] = ua_rows[:c]
-            TH[rows] = th_rows[:c]
+            U_cmd[rows] = ch.uc[:c]
+            U_app[rows] = ch.ua[:c]
+            TH[rows] = ch.th[:c]
             qacc = (qv[1:, dof_adr] - qv[:-1, dof_adr]) / dt
             if has_dist:
-                TAU[rows] = tau_rows[:c]
-                del tau_rows[:c]
+                TAU[rows] = ch.tau[:c]
             if rotors:
                 OMEGA[rows] = qv[:c, w_idx]
                 ANGLE[rows] = qp[:, a_idx]
-                VOLT[rows] = vo_rows[:c]
-                del vo_rows[:c]
+                VOLT[rows] = ch.vo[:c]
             D[rows] = plant.disturbance_from(qacc, X[rows], U_app[rows])
-            for rows_list in (qp_rows, qv_rows, uc_rows, ua_rows, th_rows):
-                del rows_list[:c]
-            done = upto
-        cj = j - j_done
+        cj = j_upto - ch.j_start
         if cj > 0:
-            ctrl_rows = slice(j_done, j)
-            Y[ctrl_rows] = y_rows[:cj]
-            CT[ctrl_rows] = ct_rows[:cj]
+            ctrl_rows = slice(ch.j_start, j_upto)
+            Y[ctrl_rows] = ch.y[:cj]
+            CT[ctrl_rows] = ch.ct[:cj]
             if n_tel:
-                TEL[ctrl_rows] = tel_rows[:cj] if n_tel > 1 else np.array(tel_rows[:cj])[:, None]
+                TEL[ctrl_rows] = ch.tel[:cj] if n_tel > 1 else np.array(ch.tel[:cj])[:, None]
                 for i, name in enumerate(tel_names):
                     traj.telemetry[name][ctrl_rows] = TEL[ctrl_rows, i]
                 if planner is not None and "cost" in traj.telemetry:
                     # A controller that declares its cost as telemetry reports it at every call.
                     COST[ctrl_rows] = traj.telemetry["cost"][ctrl_rows]
-            del y_rows[:cj], ct_rows[:cj], tel_rows[:cj]
-            j_done = j
 
+    # The rows of the current chunk; per step the loop appends to its lists through these
+    # bound methods, which are rebound when a new chunk replaces it.
+    ch = _Chunk(0, 0)
+    qp_add, qv_add, uc_add, ua_add, th_add, vo_add, tau_add = ch.step_appends()
+    y_add, ct_add, tel_add = ch.ctrl_appends()
     ul = [0.0, 0.0]  # the held command (u1, u2) [N], as Python floats
     failure: str | None = None
     sent = 0  # physics steps handed to the recorder
@@ -303,11 +287,16 @@ def run_closed_loop(
         for k in range(n):
             qp_k = qpos.tolist()
             qv_k = qvel.tolist()
-            qp_rows.append(qp_k)
-            qv_rows.append(qv_k)
-            if k - done == chunk:
-                # The chunk [done, k) is complete (its last acceleration needs this state).
-                flush(k, None)
+            qp_add(qp_k)
+            qv_add(qv_k)
+            if k - ch.start == chunk:
+                # The chunk [ch.start, k) is complete (its last acceleration needs this
+                # state). The next chunk starts with step k's state; the name `ch` is rebound
+                # in one step, so an interrupt leaves it on a chunk either whole or written.
+                flush(ch, k, j, None)
+                ch = _Chunk(k, j, qp_k, qv_k)
+                qp_add, qv_add, uc_add, ua_add, th_add, vo_add, tau_add = ch.step_appends()
+                y_add, ct_add, tel_add = ch.ctrl_appends()
                 if recorder is not None:
                     recorder.log(traj, sent, k)
                     sent = k
@@ -342,11 +331,11 @@ def run_closed_loop(
                     ul = checked.tolist()
                 else:
                     pending.append((k + lag, checked.tolist()))
-                y_rows.append(y)
-                ct_rows.append(ct)
+                y_add(y)
+                ct_add(ct)
                 if n_tel:
                     tel = controller.telemetry()
-                    tel_rows.append(gather(tel) if gather is not None else tel[name0])
+                    tel_add(gather(tel) if gather is not None else tel[name0])
                 if estimator is not None:
                     XH[j] = estimator.x_hat
                     if has_d_hat:
@@ -362,18 +351,18 @@ def run_closed_loop(
                 j += 1
             while pending and pending[0][0] <= k:
                 ul = pending.popleft()[1]
-            uc_rows.append(ul)
+            uc_add(ul)
             if has_dist:
-                tau_rows.append(plant.external_torque())
+                tau_add(plant.external_torque())
             try:
                 plant.step(ul)
             except ValueError as exc:
                 failure = f"t = {t_list[k]:.3f} s: the controller returned an invalid input: {exc}"
                 break
-            ua_rows.append(u_applied.tolist())
-            th_rows.append(thrust.tolist())
+            ua_add(u_applied.tolist())
+            th_add(thrust.tolist())
             if rotors:
-                vo_rows.append(volt.tolist())
+                vo_add(volt.tolist())
             if warnings[0].number or warnings[1].number or warnings[2].number:
                 failure = f"t = {t_list[k]:.3f} s: MuJoCo reported an unstable simulation"
                 break
@@ -384,7 +373,11 @@ def run_closed_loop(
         # run that ended normally has the final velocity still to read; one that stopped at
         # step k read the state at k at the top of that iteration.
         stop = k
-        flush(stop, qvel.tolist() if stop == n else None)
+        # The velocity after the last kept step: read now when the run ended normally, else
+        # the one read at the top of step `stop` (when it got that far; before that read
+        # nothing had moved the state).
+        qv_ahead = stop - ch.start < len(ch.qv)
+        flush(ch, stop, j, None if stop < n and qv_ahead else qvel.tolist())
         if n_pred and n_stored < n_pred:  # plans never made (None, or the run ended early)
             traj.prediction_t = PT[:n_stored]
             traj.prediction_u = PU[:n_stored]
@@ -401,6 +394,50 @@ def run_closed_loop(
     if progress is not None:
         progress(n, n)
     return traj
+
+
+class _Chunk:
+    """The loop's per-step rows (Python lists) until they are written into the arrays.
+
+    They run from physics step ``start`` and control instant ``j_start`` on.
+    """
+
+    __slots__ = ("start", "j_start", "qp", "qv", "uc", "ua", "th", "vo", "tau", "y", "ct", "tel")
+
+    def __init__(
+        self,
+        start: int,
+        j_start: int,
+        qp0: list[float] | None = None,
+        qv0: list[float] | None = None,
+    ) -> None:
+        self.start, self.j_start = start, j_start
+        self.qp: list[list[float]] = [] if qp0 is None else [qp0]  # MuJoCo's qpos per step
+        self.qv: list[list[float]] = [] if qv0 is None else [qv0]  # and qvel (one ahead)
+        self.uc: list[list[float]] = []  # u_cmd
+        self.ua: list[list[float]] = []  # u_applied
+        self.th: list[list[float]] = []  # thrust
+        self.vo: list[list[float]] = []  # motor voltage (rig)
+        self.tau: list[np.ndarray] = []  # external torque
+        self.y: list[np.ndarray] = []  # per control instant: measurement
+        self.ct: list[float] = []  # compute time
+        self.tel: list[Any] = []  # telemetry values, in declared order
+
+    def step_appends(self) -> tuple[Callable[[Any], None], ...]:
+        """Return the ``append`` methods of the per-step lists, in slot order."""
+        return (
+            self.qp.append,
+            self.qv.append,
+            self.uc.append,
+            self.ua.append,
+            self.th.append,
+            self.vo.append,
+            self.tau.append,
+        )
+
+    def ctrl_appends(self) -> tuple[Callable[[Any], None], ...]:
+        """Return the ``append`` methods of the per-control-instant lists."""
+        return self.y.append, self.ct.append, self.tel.append
 
 
 def _as_input(u: Any) -> np.ndarray | str:
