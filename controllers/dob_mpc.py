@@ -410,6 +410,48 @@ def cost_form(
     )
 
 
+def plan_maps(
+    sol: DPSolution,
+    G: np.ndarray,
+    H: np.ndarray,
+    C: np.ndarray,
+    B_dd: np.ndarray,
+    *,
+    offset_free: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return (M_u, M_y, M_x): the optimal plan of problem (7) as linear maps of w = [x; d; r].
+
+    The plan is the model rolled forward from x with d and r held, under the optimal stage-i
+    feedback (``"paper"``: u_i = K_r[i] r − K_x[i] x_i − K_d[i] d; offset-free:
+    u_i = u_ss − K_x[i] (x_i − x_ss)); x_{i+1} = G x_i + H u_i + B_dd d. Every step of that
+    rollout is linear in w, so rolling the identity through it once gives u_i = M_u[i] w,
+    y_{i+1} = C x_{i+1} = M_y[i] w and x_{i+1} = M_x[i] w: a plan is then three products,
+    not N Python steps. Shapes (N, m, n_w), (N, p, n_w), (N, n, n_w); arguments as for
+    :func:`cost_form`.
+    """
+    N, m, n = sol.K_x.shape
+    nd, p = B_dd.shape[1], C.shape[0]
+    eye = np.eye(n + nd + p)
+    X, Dw, Rw = eye[:n], eye[n : n + nd], eye[n + nd :]  # x_0, d and r as maps of w
+    if offset_free:
+        X_d, X_r, U_d, U_r = steady_state_target(G, H, C, B_dd)
+        X_ss, U_ss = X_d @ Dw + X_r @ Rw, U_d @ Dw + U_r @ Rw
+    M_u = np.empty((N, m, n + nd + p))
+    M_y = np.empty((N, p, n + nd + p))
+    M_x = np.empty((N, n, n + nd + p))
+    drift = B_dd @ Dw
+    for i in range(N):
+        if offset_free:
+            U = U_ss - sol.K_x[i] @ (X - X_ss)
+        else:
+            U = sol.K_r[i] @ Rw - sol.K_x[i] @ X - sol.K_d[i] @ Dw
+        M_u[i] = U
+        X = G @ X + H @ U + drift
+        M_x[i] = X
+        M_y[i] = C @ X
+    return M_u, M_y, M_x
+
+
 def offset_free_gains(
     G: np.ndarray,
     H: np.ndarray,
@@ -585,7 +627,6 @@ class DOBMPC(Controller[DOBMPCParams]):
         Q, R, P = (
             np.diag(np.asarray(w, dtype=float)) for w in (pr.q_weights, pr.r_weights, pr.p_weights)
         )
-        self._Q, self._R, self._P = Q, R, P
         # The design model: the nominal one, or with the thrust states appended.
         self.actuator_poles: np.ndarray | None = None
         self.model = nom
@@ -604,6 +645,13 @@ class DOBMPC(Controller[DOBMPCParams]):
         self._cost_form = cost_form(
             self._stages, model.G, model.H, model.C, model.B_dd, offset_free=pr.variant != "paper"
         )
+        # The plan as linear maps of [x̂; d̂; r], flattened for one product each.
+        M_u, M_y, M_x = plan_maps(
+            self._stages, model.G, model.H, model.C, model.B_dd, offset_free=pr.variant != "paper"
+        )
+        self._plan_u = M_u.reshape(-1, M_u.shape[2])
+        self._plan_y = M_y.reshape(-1, M_y.shape[2])
+        self._plan_thrust = M_x[:, nom.n :, :].reshape(-1, M_x.shape[2])
         observer_args: dict[str, Any] = {
             "design": pr.observer,
             "bandwidth_rad_s": pr.observer_bandwidth_rad_s,
@@ -713,45 +761,24 @@ class DOBMPC(Controller[DOBMPCParams]):
         (:func:`dp_stage_gains`): u_i = K_r[i] r − K_x[i] x_i − K_d[i] d̂ (``"paper"``), or
         u_i = u_ss − K_x[i] (x_i − x_ss) (``"offset_free"``); x_{i+1} = G x_i + H u_i +
         B_dd d̂, y = C x. u[0] is the unsaturated law of the step (the applied input is it,
-        saturated). cost: the variant's LQ cost of that plan. The law has no constraints, so
-        ``active_bounds`` is None. None before the first step after ``reset``.
+        saturated). cost: the variant's LQ cost of that plan, J_0*, from :func:`cost_form`
+        (the step's ``cost`` telemetry). The law has no constraints, so ``active_bounds`` is
+        None. None before the first step after ``reset``.
+
+        The plan is three products with the maps of :func:`plan_maps`, which roll the
+        identity through that recursion once, at construction.
         """
         if not self._stepped:
             return None
-        nom, pr = self.model, self.params
-        sol = self._stages
-        z = self._used()
-        x = z[: self._nx].copy()
-        d = z[self._nx :].copy()
-        r = self.observer.buffer[self.observer.slice_aux].copy()
-        N = pr.horizon_steps
-        G, H, C, B_dd = nom.G, nom.H, nom.C, nom.B_dd
-        n = self.n
-        F_k = x[n:].copy()  # empty without the actuator model
-        thrust = np.empty((N, F_k.size))
-        offset_free = pr.variant == "offset_free"
-        if offset_free:
-            X_d, X_r, U_d, U_r = steady_state_target(G, H, C, B_dd)
-            x_ss, u_ss = X_d @ d + X_r @ r, U_d @ d + U_r @ r
-        U = np.empty((N, self.m))
-        Y = np.empty((N, self.p))
-        cost = 0.0
-        Q, R, P = self._Q, self._R, self._P
-        for i in range(N):
-            if offset_free:
-                u = u_ss - sol.K_x[i] @ (x - x_ss)
-                du = u - u_ss
-            else:
-                u = sol.K_r[i] @ r - sol.K_x[i] @ x - sol.K_d[i] @ d
-                du = u
-            e = r - C @ x
-            cost += float(e @ Q @ e + du @ R @ du)
-            U[i] = u
-            x = G @ x + H @ u + B_dd @ d
-            Y[i] = C @ x
-            thrust[i] = x[n:]
-        e = r - C @ x
-        cost += float(e @ P @ e)
+        nom = self.model
+        N = int(self.params.horizon_steps)
+        w = np.concatenate([self._used(), self._r_now])  # [x̂; d̂; r]
+        U = (self._plan_u @ w).reshape(N, self.m)
+        Y = (self._plan_y @ w).reshape(N, self.p)
+        thrust = (self._plan_thrust @ w).reshape(N, -1)
+        F_k = w[self.n : self._nx].copy()  # the thrust the step used; empty without the model
+        # The plan's cost is the first stage's optimal cost-to-go: the step's cost telemetry.
+        cost = float(w @ self._cost_form @ w)
         if self.actuator_poles is None:
             return Prediction(t_s=self._t, Ts=nom.Ts, u=U, y=Y, cost=cost, active_bounds=None)
         return ThrustPrediction(
