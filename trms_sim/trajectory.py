@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -230,8 +231,9 @@ class Trajectory:
             ],
             "prediction_Ts": self.prediction_Ts,
         }
+        arrays = {"__facts__": np.array(dumps(facts, indent=None)), **arrays}
         try:
-            np.savez_compressed(path, __facts__=np.array(dumps(facts, indent=None)), **arrays)
+            _write_npz(path, arrays)
         except OSError as exc:
             with contextlib.suppress(OSError):
                 path.unlink(missing_ok=True)
@@ -266,3 +268,18 @@ def _legacy_estimates(tel: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     if all(k in tel for k in dk):
         out["d_hat"] = np.column_stack([tel[k] for k in dk])
     return out
+
+
+def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` as a compressed ``.npz`` (what ``np.load`` reads), at zlib level 1.
+
+    ``np.savez_compressed`` writes the same zip at zlib's default level 6, which takes twice
+    as long for files 0.6 % smaller: float columns barely compress past level 1, and this
+    write is on the path of every ``trms run``.
+    """
+    with zipfile.ZipFile(
+        path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1, allowZip64=True
+    ) as zf:
+        for name, value in arrays.items():
+            with zf.open(f"{name}.npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asanyarray(value), allow_pickle=False)
