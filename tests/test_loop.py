@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -304,3 +306,28 @@ def test_an_interrupt_anywhere_in_the_loop_keeps_a_prefix_of_the_uninterrupted_r
             assert all(
                 a[1] == b[0] for a, b in zip(keeper.logged[:-1], keeper.logged[1:], strict=True)
             )
+
+
+@pytest.mark.parametrize("key", ["impc", "dob_mpc"])
+def test_a_run_triggers_no_garbage_collection_inside_the_timed_controller_calls(key):
+    # The loop keeps its per-step values in flat lists of floats: a container kept per step
+    # would trip the cyclic collector every few hundred steps, and a full collection of this
+    # process's heap (milliseconds) lands inside whichever controller call is being timed.
+    # Before the flat lists, a 10 s paper_step run saw 54 young, 5 middle and 1 full
+    # collection, and a 20 ms compute time from one of them.
+    import gc
+
+    from trms_sim.config import load_experiment
+    from trms_sim.experiment import build_controller, build_plant, build_references
+
+    root = Path(__file__).resolve().parent.parent
+    exp, _ = load_experiment(root / "experiments" / "paper_step.toml")
+    cc = next(c for c in exp.controllers if c.name == key)
+    plant, refs = build_plant(exp), build_references(exp)
+    controller = build_controller(exp, cc)
+    gc.collect()  # start from empty young generations
+    before = [s["collections"] for s in gc.get_stats()]
+    traj = run_closed_loop(plant, controller, refs, exp.run.duration_s)
+    after = [s["collections"] for s in gc.get_stats()]
+    assert traj.status == "ok" and traj.n == 10_000
+    assert [a - b for a, b in zip(after, before, strict=True)] == [0, 0, 0]

@@ -224,6 +224,7 @@ def run_closed_loop(
     warnings = [d.warning[w] for w in _BAD_WARNINGS]
     u_applied, thrust = buf.u_applied, buf.thrust
     qpos, qvel = buf.qpos, buf.qvel
+    nq, nv = len(qpos), len(qvel)
     i1, i2 = (int(i) for i in qpos_adr)
     j3, j4 = (int(i) for i in dof_adr)
     has_dist = bool(plant.disturbances)
@@ -244,20 +245,21 @@ def run_closed_loop(
         c = upto - ch.start
         if c > 0:
             rows = slice(ch.start, upto)
-            qp = np.array(ch.qp[:c])
-            qv = np.array([*ch.qv[:c], ch.qv[c] if v_next is None else v_next])
+            qp = np.array(ch.qp[: c * nq]).reshape(c, nq)
+            v_ahead = ch.qv[c * nv : (c + 1) * nv] if v_next is None else v_next
+            qv = np.array(ch.qv[: c * nv] + v_ahead).reshape(c + 1, nv)
             X[rows, :2] = qp[:, qpos_adr]
             X[rows, 2:] = qv[:c, dof_adr]
-            U_cmd[rows] = ch.uc[:c]
-            U_app[rows] = ch.ua[:c]
-            TH[rows] = ch.th[:c]
+            U_cmd[rows] = np.reshape(ch.uc[: 2 * c], (c, 2))
+            U_app[rows] = np.reshape(ch.ua[: 2 * c], (c, 2))
+            TH[rows] = np.reshape(ch.th[: 2 * c], (c, 2))
             qacc = (qv[1:, dof_adr] - qv[:-1, dof_adr]) / dt
             if has_dist:
                 TAU[rows] = ch.tau[:c]
             if rotors:
                 OMEGA[rows] = qv[:c, w_idx]
                 ANGLE[rows] = qp[:, a_idx]
-                VOLT[rows] = ch.vo[:c]
+                VOLT[rows] = np.reshape(ch.vo[: 2 * c], (c, 2))
             D[rows] = plant.disturbance_from(qacc, X[rows], U_app[rows])
         cj = j_upto - ch.j_start
         if cj > 0:
@@ -265,18 +267,18 @@ def run_closed_loop(
             Y[ctrl_rows] = ch.y[:cj]
             CT[ctrl_rows] = ch.ct[:cj]
             if n_tel:
-                TEL[ctrl_rows] = ch.tel[:cj] if n_tel > 1 else np.array(ch.tel[:cj])[:, None]
+                TEL[ctrl_rows] = np.reshape(ch.tel[: cj * n_tel], (cj, n_tel))
                 for i, name in enumerate(tel_names):
                     traj.telemetry[name][ctrl_rows] = TEL[ctrl_rows, i]
                 if planner is not None and "cost" in traj.telemetry:
                     # A controller that declares its cost as telemetry reports it at every call.
                     COST[ctrl_rows] = traj.telemetry["cost"][ctrl_rows]
 
-    # The rows of the current chunk; per step the loop appends to its lists through these
+    # The rows of the current chunk; per step the loop extends its flat lists through these
     # bound methods, which are rebound when a new chunk replaces it.
     ch = _Chunk(0, 0)
-    qp_add, qv_add, uc_add, ua_add, th_add, vo_add, tau_add = ch.step_appends()
-    y_add, ct_add, tel_add = ch.ctrl_appends()
+    qp_ext, qv_ext, uc_ext, ua_ext, th_ext, vo_ext, tau_add = ch.step_appends()
+    y_add, ct_add, tel_ext = ch.ctrl_appends()
     ul = [0.0, 0.0]  # the held command (u1, u2) [N], as Python floats
     failure: str | None = None
     sent = 0  # physics steps handed to the recorder
@@ -287,16 +289,16 @@ def run_closed_loop(
         for k in range(n):
             qp_k = qpos.tolist()
             qv_k = qvel.tolist()
-            qp_add(qp_k)
-            qv_add(qv_k)
+            qp_ext(qp_k)
+            qv_ext(qv_k)
             if k - ch.start == chunk:
                 # The chunk [ch.start, k) is complete (its last acceleration needs this
                 # state). The next chunk starts with step k's state; the name `ch` is rebound
                 # in one step, so an interrupt leaves it on a chunk either whole or written.
                 flush(ch, k, j, None)
                 ch = _Chunk(k, j, qp_k, qv_k)
-                qp_add, qv_add, uc_add, ua_add, th_add, vo_add, tau_add = ch.step_appends()
-                y_add, ct_add, tel_add = ch.ctrl_appends()
+                qp_ext, qv_ext, uc_ext, ua_ext, th_ext, vo_ext, tau_add = ch.step_appends()
+                y_add, ct_add, tel_ext = ch.ctrl_appends()
                 if recorder is not None:
                     recorder.log(traj, sent, k)
                     sent = k
@@ -335,7 +337,10 @@ def run_closed_loop(
                 ct_add(ct)
                 if n_tel:
                     tel = controller.telemetry()
-                    tel_add(gather(tel) if gather is not None else tel[name0])
+                    if gather is not None:
+                        tel_ext(gather(tel))
+                    else:
+                        tel_ext((tel[name0],))
                 if estimator is not None:
                     XH[j] = estimator.x_hat
                     if has_d_hat:
@@ -351,7 +356,7 @@ def run_closed_loop(
                 j += 1
             while pending and pending[0][0] <= k:
                 ul = pending.popleft()[1]
-            uc_add(ul)
+            uc_ext(ul)
             if has_dist:
                 tau_add(plant.external_torque())
             try:
@@ -359,10 +364,10 @@ def run_closed_loop(
             except ValueError as exc:
                 failure = f"t = {t_list[k]:.3f} s: the controller returned an invalid input: {exc}"
                 break
-            ua_add(u_applied.tolist())
-            th_add(thrust.tolist())
+            ua_ext(u_applied.tolist())
+            th_ext(thrust.tolist())
             if rotors:
-                vo_add(volt.tolist())
+                vo_ext(volt.tolist())
             if warnings[0].number or warnings[1].number or warnings[2].number:
                 failure = f"t = {t_list[k]:.3f} s: MuJoCo reported an unstable simulation"
                 break
@@ -376,7 +381,7 @@ def run_closed_loop(
         # The velocity after the last kept step: read now when the run ended normally, else
         # the one read at the top of step `stop` (when it got that far; before that read
         # nothing had moved the state).
-        qv_ahead = stop - ch.start < len(ch.qv)
+        qv_ahead = (stop - ch.start + 1) * nv <= len(ch.qv)
         flush(ch, stop, j, None if stop < n and qv_ahead else qvel.tolist())
         if n_pred and n_stored < n_pred:  # plans never made (None, or the run ended early)
             traj.prediction_t = PT[:n_stored]
@@ -397,9 +402,12 @@ def run_closed_loop(
 
 
 class _Chunk:
-    """The loop's per-step rows (Python lists) until they are written into the arrays.
+    """The loop's per-step values (flat Python lists) until they are written into the arrays.
 
-    They run from physics step ``start`` and control instant ``j_start`` on.
+    They run from physics step ``start`` and control instant ``j_start`` on. Flat lists of
+    floats, extended per step: a list kept per step would be a new container for the cyclic
+    garbage collector, whose collections (milliseconds on this process's heap) would then
+    land inside the controller's timed calls.
     """
 
     __slots__ = ("start", "j_start", "qp", "qv", "uc", "ua", "th", "vo", "tau", "y", "ct", "tel")
@@ -412,32 +420,32 @@ class _Chunk:
         qv0: list[float] | None = None,
     ) -> None:
         self.start, self.j_start = start, j_start
-        self.qp: list[list[float]] = [] if qp0 is None else [qp0]  # MuJoCo's qpos per step
-        self.qv: list[list[float]] = [] if qv0 is None else [qv0]  # and qvel (one ahead)
-        self.uc: list[list[float]] = []  # u_cmd
-        self.ua: list[list[float]] = []  # u_applied
-        self.th: list[list[float]] = []  # thrust
-        self.vo: list[list[float]] = []  # motor voltage (rig)
-        self.tau: list[np.ndarray] = []  # external torque
-        self.y: list[np.ndarray] = []  # per control instant: measurement
-        self.ct: list[float] = []  # compute time
-        self.tel: list[Any] = []  # telemetry values, in declared order
+        self.qp: list[float] = [] if qp0 is None else list(qp0)  # MuJoCo's qpos, nq per step
+        self.qv: list[float] = [] if qv0 is None else list(qv0)  # qvel, nv per step (one ahead)
+        self.uc: list[float] = []  # u_cmd, 2 per step
+        self.ua: list[float] = []  # u_applied
+        self.th: list[float] = []  # thrust
+        self.vo: list[float] = []  # motor voltage (rig)
+        self.tau: list[np.ndarray] = []  # external torque, an array per step
+        self.y: list[np.ndarray] = []  # per control instant: the measurement
+        self.ct: list[float] = []  # compute time [s]
+        self.tel: list[float] = []  # telemetry values in declared order, n_tel per instant
 
     def step_appends(self) -> tuple[Callable[[Any], None], ...]:
-        """Return the ``append`` methods of the per-step lists, in slot order."""
+        """Return the ``extend`` methods of the per-step lists (``append`` for ``tau``)."""
         return (
-            self.qp.append,
-            self.qv.append,
-            self.uc.append,
-            self.ua.append,
-            self.th.append,
-            self.vo.append,
+            self.qp.extend,
+            self.qv.extend,
+            self.uc.extend,
+            self.ua.extend,
+            self.th.extend,
+            self.vo.extend,
             self.tau.append,
         )
 
     def ctrl_appends(self) -> tuple[Callable[[Any], None], ...]:
-        """Return the ``append`` methods of the per-control-instant lists."""
-        return self.y.append, self.ct.append, self.tel.append
+        """Return the ``append`` methods of ``y`` and ``ct`` and ``tel.extend``."""
+        return self.y.append, self.ct.append, self.tel.extend
 
 
 def _as_input(u: Any) -> np.ndarray | str:
