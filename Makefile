@@ -75,7 +75,10 @@ docs: $(STAMP)
 notebook: $(STAMP)
 	$(BIN)/python -m examples.build_notebook
 
+# The sweep benchmark first, so that its sweep overhead joins this run's targets (one run,
+# one commit); then everything else.
 bench: $(STAMP)
+	$(BIN)/python -m benchmarks.bench_sweep
 	$(BIN)/python -m benchmarks.run --out benchmarks/results.json --docs docs/performance.md
 
 bench-quick: $(STAMP)

@@ -4,6 +4,9 @@ Layers, each a whole run of the same simulated length on the same MuJoCo model:
 
 1. ``bare``: raw ``mujoco.mj_step2``/``mj_step1`` in a Python loop that copies the sensor data
    and writes the controls every step: the floor of any Python loop on this plant;
+   ``floor``: the least any Python closed loop does per step: the state read into Python
+   floats and kept, a controller called (u = 0), its input written into MuJoCo, the split
+   step; no checks, no trajectory arrays. What a Python loop cannot go below;
 2. ``plant``: the :class:`~trms_sim.plant.Plant` API, ``measure()`` then ``step(u)``;
    ``rig_plant`` is the same on the rig model (``models/trms_rig.xml``, every effect of
    ``[plant.rig]`` at its default: rotor dynamics, ω|ω| thrust and drag, cable, friction);
@@ -64,6 +67,29 @@ def bare_loop(plant: Plant, x0: np.ndarray, n: int) -> None:
     for _ in range(n):
         y = sensordata.copy()  # noqa: F841 - reading the sensors is the point
         ctrl[:] = u
+        step2(m, d)
+        step1(m, d)
+
+
+def floor_loop(plant: Plant, x0: np.ndarray, n: int) -> None:
+    """Step n times as the least closed loop would: keep the state, call u = 0, write, step."""
+    m, d = plant.model, plant.data
+    plant.reset(x0)
+    qpos, qvel, sensordata, ctrl = d.qpos, d.qvel, d.sensordata, d.ctrl
+    sensor_adr = plant.sensor_adr
+    a0, a1 = (int(a) for a in plant.actuator_ids)
+    t = (np.arange(n) * plant.timestep).tolist()
+    r = np.zeros((n, 2))
+    step = ZeroController().step
+    step1, step2 = mujoco.mj_step1, mujoco.mj_step2
+    kept: list[float] = []
+    keep = kept.extend
+    for k in range(n):
+        keep(qpos.tolist())
+        keep(qvel.tolist())
+        u0, u1 = step(t[k], sensordata[sensor_adr], r[k]).tolist()
+        ctrl[a0] = u0
+        ctrl[a1] = u1
         step2(m, d)
         step1(m, d)
 
@@ -176,6 +202,7 @@ def layer_names() -> list[str]:
     """Return the layer configurations, cheapest first (``rig_plant`` beside ``plant``)."""
     return [
         "bare",
+        "floor",
         "plant",
         "rig_plant",
         "loop_zero",
@@ -200,6 +227,7 @@ def run_layers(settings: Settings, log) -> dict[str, Any]:
                 log(f"layers: {name}, repeat {rep + 1}/{settings.repeats}")
                 r = raw[name]
                 r["bare"].append(_raw_run(exp, bare_loop))
+                r["floor"].append(_raw_run(exp, floor_loop))
                 r["plant"].append(_raw_run(exp, plant_loop))
                 r["rig_plant"].append(_raw_run(rig_variant(exp), plant_loop))
                 r["loop_zero"].append(_zero_run(exp))

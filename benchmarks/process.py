@@ -19,10 +19,17 @@ from typing import Any
 
 from benchmarks.common import ROOT, Settings
 from benchmarks.probe import run_probe
+from benchmarks.targets import RERUN_FIXED
 
 RUN_IMPORTS = (
     "import mujoco, numpy, trms_sim.cli, trms_sim.experiment, trms_sim.recording, "
     "controllers.impc, controllers.dob_mpc"
+)
+
+
+RERUN_ALONE = (
+    "import rerun as rr; r = rr.RecordingStream('bench'); r.save({path!r}); "
+    "r.log('a', rr.Scalars([1.0])); r.flush()"
 )
 
 
@@ -61,6 +68,9 @@ def run_e2e(settings: Settings, log) -> dict[str, Any]:
                 *settings.e2e_args,
             ],
             "trms run": [*trms, "run", cfg, "--out", tmp, "-q", *settings.e2e_args],
+            # What any recorded run pays for Rerun before it logs a sample of its own: the
+            # import, the first log (pyarrow's first conversion) and the exit.
+            RERUN_FIXED: [sys.executable, "-c", RERUN_ALONE.format(path=str(Path(tmp) / "x.rrd"))],
         }
         _wall(cmds["trms --version"])  # warm the OS file cache: every repeat then alike
         walls: dict[str, list[float]] = {k: [] for k in cmds}

@@ -155,6 +155,7 @@ def per_step_block(doc: dict[str, Any]) -> str:
 def layers_block(doc: dict[str, Any]) -> str:
     labels = {
         "bare": "bare MuJoCo loop (mj_step2/mj_step1, copy sensordata, write ctrl)",
+        "floor": "the least closed loop (keep the state, call u = 0, write ctrl, step)",
         "plant": "Plant API loop (measure, step)",
         "rig_plant": "Plant API loop on the rig model (trms_rig, every effect on)",
         "loop_zero": "run_closed_loop, controller u = 0",

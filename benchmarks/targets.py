@@ -80,6 +80,41 @@ def _layers_bound(doc: dict[str, Any], scen: str, key: str) -> str:
     )
 
 
+def _floor_bound(doc: dict[str, Any], scen: str) -> str:
+    """What bounds the loop: the least Python closed loop, and the Plant API, against bare."""
+    L = _get(doc, "layers", scen)
+    if not L:
+        return ""
+    bare = L["bare"]["per_step_us"]
+    text = _layers_bound(doc, scen, "impc")
+    if "floor" in L:
+        f = L["floor"]
+        text = (
+            f"the least closed loop a Python loop can run (keep the state, call u = 0, write "
+            f"the input, step; no checks, no arrays) is already {f['ratio_to_bare']:.2f}× "
+            f"({f['per_step_us']:.1f} against {bare:.1f} µs/step), so the target needs the loop "
+            f"out of Python; " + text
+        )
+    return text
+
+
+def _controller_bound(doc: dict[str, Any], scen: str, key: str) -> str:
+    """What bounds a controller's whole run: the loop with u = 0, plus its own calls."""
+    L = _get(doc, "layers", scen)
+    st = _get(doc, "per_step", scen, key)
+    if not L or not st or st.get("mean_us") is None:
+        return _layers_bound(doc, scen, key)
+    bare = L["bare"]["per_step_us"]
+    zero = L["loop_zero"]["ratio_to_bare"]
+    own = st["mean_us"] / bare
+    rest = L[key]["ratio_to_bare"] - zero - own
+    return (
+        f"the loop with u = 0 is {zero:.2f}×; the controller's own calls (mean "
+        f"{st['mean_us']:.1f} µs) {own:.2f}×; the rest (its telemetry and estimates read "
+        f"per call) {rest:.2f}×; " + _layers_bound(doc, scen, key)
+    )
+
+
 def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:
     """Return the targets table rows for a results document."""
     rows = []
@@ -229,6 +264,9 @@ def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:
     return rows
 
 
+RERUN_FIXED = "rerun: import, one log to a file, exit"
+"""The e2e label of the process that prices Rerun alone (:mod:`benchmarks.process`)."""
+
 RAISED = " (raised)"
 """The suffix of the rows of the raised targets (issue 17), beside the ones they raise."""
 
@@ -241,7 +279,6 @@ def raised(doc: dict[str, Any]) -> list[dict[str, Any]]:
         L = _get(doc, "layers", scen)
         if not L:
             continue
-        bound = _layers_bound(doc, scen, "impc")
         rows.append(
             _row(
                 f"run_closed_loop u = 0 / bare loop ({scen}){RAISED}",
@@ -249,7 +286,7 @@ def raised(doc: dict[str, Any]) -> list[dict[str, Any]]:
                 L["loop_zero"]["ratio_to_bare"],
                 "×",
                 "max",
-                bound,
+                _floor_bound(doc, scen),
             )
         )
         for key, limit in (("dob_mpc", 2.0), ("impc", 4.0)):
@@ -260,7 +297,7 @@ def raised(doc: dict[str, Any]) -> list[dict[str, Any]]:
                     L[key]["ratio_to_bare"],
                     "×",
                     "max",
-                    _layers_bound(doc, scen, key),
+                    _controller_bound(doc, scen, key),
                 )
             )
     st = _get(doc, "per_step", "paper_step", "impc")
@@ -294,7 +331,13 @@ def raised(doc: dict[str, Any]) -> list[dict[str, Any]]:
                 "s",
                 "max",
                 f"imports of a run {w['imports of a run']:.2f} s, --no-record "
-                f"{w['trms run --no-record']:.2f} s",
+                f"{w['trms run --no-record']:.2f} s"
+                + (
+                    f"; Rerun's fixed cost alone (a process that imports it, logs one scalar "
+                    f"to a file and exits) {w[RERUN_FIXED]:.2f} s"
+                    if RERUN_FIXED in w
+                    else ""
+                ),
             )
         )
         rows.append(_row("`trms --version` wall, median", 0.1, w["trms --version"], "s", "max"))

@@ -86,7 +86,7 @@ def test_key_numbers(quick):
     doc, _ = quick
     for scen in ("paper_step", "paper_circle"):
         L = doc["layers"][scen]
-        for layer in ("bare", "plant", "loop_zero", "impc", "dob_mpc", "impc+record"):
+        for layer in ("bare", "floor", "plant", "loop_zero", "impc", "dob_mpc", "impc+record"):
             assert L[layer]["wall_s"] > 0 and L[layer]["ratio_to_bare"] > 0
         for key in ("impc", "dob_mpc"):
             s = doc["per_step"][scen][key]
@@ -101,6 +101,13 @@ def test_key_numbers(quick):
     assert set(doc["memory"]) == {"impc", "impc+record", "dob_mpc", "dob_mpc+record"}
     assert doc["memory"]["impc+record"]["rrd_bytes"] > 0
     assert "trms run" in doc["e2e"]["wall_s"]
+    from benchmarks.targets import RAISED, RERUN_FIXED
+
+    assert doc["e2e"]["wall_s"][RERUN_FIXED] > 0  # Rerun's fixed cost, beside the run
+    # The raised loop target says what bounds it: the least closed loop, in the same run.
+    loop_rows = [r for r in doc["targets"] if r["target"].startswith("run_closed_loop u = 0")]
+    raised = [r for r in loop_rows if r["target"].endswith(RAISED)]
+    assert len(raised) == 2 and all("least closed loop" in r["bound"] for r in raised)
     assert "impc.rrd" in doc["e2e"]["outputs"]
     assert "skipped" in doc["peers"]  # quick mode runs no peers
     # The plans' layers: the same recording with and without the plans; the plans add bytes.
@@ -141,6 +148,26 @@ def test_docs_blocks_written(quick):
     for name in BLOCKS:
         assert f"<!-- BEGIN GENERATED: {name} (" in text
         assert f"<!-- END GENERATED: {name} -->" in text
+
+
+def test_a_controllers_bound_splits_its_ratio_into_the_loop_its_calls_and_the_rest():
+    from benchmarks.targets import _controller_bound
+
+    # bare 2 µs/step; u = 0 at 3x; the controller's calls 4 µs (2x bare); whole run 6x.
+    doc = {
+        "layers": {
+            "s": {
+                "bare": {"per_step_us": 2.0, "ratio_to_bare": 1.0},
+                "plant": {"per_step_us": 3.0},
+                "loop_zero": {"per_step_us": 6.0, "ratio_to_bare": 3.0},
+                "impc": {"per_step_us": 12.0, "ratio_to_bare": 6.0},
+            }
+        },
+        "per_step": {"s": {"impc": {"mean_us": 4.0}}},
+    }
+    text = _controller_bound(doc, "s", "impc")
+    assert "u = 0 is 3.00×" in text and "(mean 4.0 µs) 2.00×" in text
+    assert "the rest (its telemetry and estimates read per call) 1.00×" in text
 
 
 def test_stats_helpers():
