@@ -199,11 +199,12 @@ def run_closed_loop(
     if recorder is not None:
         recorder.start(traj, plant.model)
 
-    # Per step the loop appends Python objects to lists (a list append costs a fraction of a
-    # numpy row assignment) and turns each chunk into the trajectory's arrays in a few
-    # vectorised calls: the state as MuJoCo's whole qpos and qvel (x, and on the rig the
-    # rotor angles and speeds, are columns of them), and the hinges' acceleration as
-    # integrated, (v_{k+1} − v_k)/h, from consecutive velocities. Every float is copied, never
+    # Per step the loop extends flat lists of Python floats (a list extend costs a fraction of
+    # a numpy row assignment, and keeps nothing the garbage collector tracks; see _Chunk) and
+    # turns each chunk into the trajectory's arrays in a few vectorised calls: the state as
+    # MuJoCo's whole qpos and qvel (x, and on the rig the rotor angles and speeds, are columns
+    # of them), and the hinges' acceleration as integrated, (v_{k+1} − v_k)/h, from
+    # consecutive velocities. Every float is copied, never
     # recomputed differently, so the arrays hold what per-step assignment would (bit for bit).
     d = plant.data
     qpos_adr, dof_adr = plant.qpos_adr, plant.dof_adr
