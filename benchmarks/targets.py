@@ -80,6 +80,40 @@ def _layers_bound(doc: dict[str, Any], scen: str, key: str) -> str:
     )
 
 
+def _max_bound(doc: dict[str, Any], scen: str) -> str:
+    """What bounds the IMPC's slowest call: the worst repeat, the GC, the slowest DAQP step."""
+    st = _get(doc, "per_step", scen, "impc") or {}
+    worst = st.get("worst_max_after_first_us")
+    if worst is None:
+        return ""
+    note = ""
+    g = _get(doc, "gc", "off", "impc") if scen == "paper_step" else None
+    if g:
+        pauses = _get(doc, "gc", "pauses_gc_on") or {}
+        n_gc = sum(p.get("count", 0) for p in pauses.values())
+        longest = max((p.get("max_us", 0.0) for p in pauses.values()), default=0.0)
+        note = (
+            f"; with the garbage collector off: {g['max_after_first_us']:.0f} µs (median), "
+            f"worst {g['worst_max_after_first_us']:.0f} µs"
+            + (
+                f"; {n_gc} collections ran in the GC-on runs, the longest {longest:.0f} µs"
+                if n_gc
+                else "; no collection ran at all in the GC-on runs, so the GC is not it"
+            )
+        )
+    so = _get(doc, "solvers", "solver_only", "daqp (split, n=100 per block)")
+    if scen == "paper_step" and so and so.get("worst_step_us") is not None:
+        note += (
+            f"; the slowest DAQP step of the replays (median of repeats) "
+            f"{so['worst_step_us']:.0f} µs, of which DAQP {so['worst_step_solver_us']:.0f} µs "
+            f"in {so['worst_step_iterations']:.0f} iterations"
+        )
+    return (
+        f"worst of {st.get('repeats')} repeats {worst:.0f} µs; "
+        f"{st.get('total_misses_after_first', 0)} calls over 1 ms in all repeats" + note
+    )
+
+
 def _floor_bound(doc: dict[str, Any], scen: str) -> str:
     """What bounds the loop: the least Python closed loop, and the Plant API, against bare."""
     L = _get(doc, "layers", scen)
@@ -127,29 +161,6 @@ def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:
         # The solver-only replay runs on paper_step, so its bound is stated on that row only.
         bound = ib if scen == "paper_step" else ""
         rows.append(_row(f"IMPC p99 per step ({scen})", 100, st.get("p99_us"), "µs", "max", bound))
-        worst = st.get("worst_max_after_first_us")
-        g = _get(doc, "gc", "off", "impc") if scen == "paper_step" else None
-        gc_note = ""
-        if g:
-            pauses = _get(doc, "gc", "pauses_gc_on") or {}
-            n_gc = sum(p.get("count", 0) for p in pauses.values())
-            longest = max((p.get("max_us", 0.0) for p in pauses.values()), default=0.0)
-            gc_note = (
-                f"; with the garbage collector off: {g['max_after_first_us']:.0f} µs (median), "
-                f"worst {g['worst_max_after_first_us']:.0f} µs"
-                + (
-                    f"; {n_gc} collections ran in the GC-on runs, the longest {longest:.0f} µs"
-                    if n_gc
-                    else "; no collection ran at all in the GC-on runs, so the GC is not it"
-                )
-            )
-        so = _get(doc, "solvers", "solver_only", "daqp (split, n=100 per block)")
-        if scen == "paper_step" and so and so.get("worst_step_us") is not None:
-            gc_note += (
-                f"; the slowest DAQP step of the replays (median of repeats) "
-                f"{so['worst_step_us']:.0f} µs, of which DAQP {so['worst_step_solver_us']:.0f} µs "
-                f"in {so['worst_step_iterations']:.0f} iterations"
-            )
         rows.append(
             _row(
                 f"IMPC max after the first solve ({scen}), median of repeats",
@@ -157,10 +168,7 @@ def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:
                 st.get("max_after_first_us"),
                 "µs",
                 "max",
-                f"worst of {st.get('repeats')} repeats {worst:.0f} µs; "
-                f"{st.get('total_misses_after_first', 0)} calls over 1 ms in all repeats" + gc_note
-                if worst is not None
-                else "",
+                _max_bound(doc, scen),
             )
         )
     for scen in SCENARIOS:
@@ -319,6 +327,7 @@ def raised(doc: dict[str, Any]) -> list[dict[str, Any]]:
                 st.get("max_after_first_us"),
                 "µs",
                 "max",
+                _max_bound(doc, "paper_step"),
             )
         )
     w = _get(doc, "e2e", "wall_s")

@@ -564,7 +564,8 @@ class Plant:
             ctrl[a1] = u1
         else:
             # The rig's software: delay, inverse thrust map, voltage; then thrust and drag.
-            u0, u1 = rig.delayed(u0, u1)
+            if rig.delay_steps:
+                u0, u1 = rig.delayed(u0, u1)
             rig.apply(self.data, u0, u1)
         # Keep the step's start state (the true lumped disturbance is evaluated there) as
         # Python floats: two ``tolist`` calls cost a fraction of numpy slice copies at 1 kHz.

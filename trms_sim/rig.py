@@ -570,15 +570,17 @@ class Rig:
         # Views into MjData stay valid for its life; each `data.ctrl` access builds a new one.
         self._bound = data
         self._views = (data.ctrl, data.qvel, data.xaxis, data.xfrc_applied, data.qfrc_applied)
-        # The rotor axes and the rotor bodies' torque rows as views, so the drag torques of
-        # both rotors are one ufunc call (consecutive ids, as in trms_rig.xml).
+        # The rotor axes as one view and xfrc_applied as a flat view, so the drag torques of
+        # both rotors are one tolist and six scalar stores (consecutive ids, as in
+        # trms_rig.xml, and a contiguous xfrc_applied, whose reshape is then a view).
         b, j = self.bodies, self.joints
         self._axes: np.ndarray | None = None
-        self._drag_rows: np.ndarray | None = None
-        if b[1] == b[0] + 1 and j[1] == j[0] + 1:
+        self._xfrc_flat: np.ndarray | None = None
+        xfrc = data.xfrc_applied
+        if b[1] == b[0] + 1 and j[1] == j[0] + 1 and xfrc.flags.c_contiguous:
             self._axes = data.xaxis[j[0] : j[1] + 1]
-            self._drag_rows = data.xfrc_applied[b[0] : b[1] + 1, 3:6]
-        self._q = np.zeros((2, 1))
+            self._xfrc_flat = xfrc.reshape(-1)
+            self._drag_at = 6 * b[0] + 3  # rotor 0's torque in the flat view; rotor 1's +6
         self._full = len(self._ctrl_idx) == data.ctrl.shape[0] and np.array_equal(
             self._ctrl_idx, np.arange(4)
         )
@@ -592,24 +594,35 @@ class Rig:
             self._bind(data)
         ctrl, qvel, xaxis, xfrc, qfrc = self._views
         d0, d1 = self.spin_dofs
-        w0 = float(qvel[d0])
-        w1 = float(qvel[d1])
+        speeds = qvel.tolist()  # one call for both rotor speeds, as Python floats
+        w0 = speeds[d0]
+        w1 = speeds[d1]
         s0, cTp0, cTn0, cQp0, cQn0, s1, cTp1, cTn1, cQp1, cQn1 = self._kv
         f0 = s0 * (cTp0 if w0 >= 0 else cTn0) * w0 * abs(w0)
         f1 = s1 * (cTp1 if w1 >= 0 else cTn1) * w1 * abs(w1)
         q0 = -(cQp0 if w0 >= 0 else cQn0) * w0 * abs(w0)
         q1 = -(cQp1 if w1 >= 0 else cQn1) * w1 * abs(w1)
         if self._full:
-            ctrl[:] = (f0, f1, v0, v1)
+            # Four scalar stores: a fraction of assigning a tuple to the slice.
+            ctrl[0] = f0
+            ctrl[1] = f1
+            ctrl[2] = v0
+            ctrl[3] = v1
         else:
             ctrl[self._ctrl_idx] = (f0, f1, v0, v1)
         if self.reaction_from_air:
             # From the air onto the rotor body: J^T carries it to the beam's hinges too.
-            if self._drag_rows is not None and self._axes is not None:
-                q = self._q
-                q[0, 0] = q0
-                q[1, 0] = q1
-                np.multiply(self._axes, q, out=self._drag_rows)
+            if self._xfrc_flat is not None and self._axes is not None:
+                # Scalar products into the two torque rows: the same floats as the ufunc's,
+                # without its call overhead on a 2×3 array.
+                (a0, a1, a2), (c0, c1, c2) = self._axes.tolist()
+                flat, o = self._xfrc_flat, self._drag_at  # xfrc_applied, flat; row 0's torque
+                flat[o] = a0 * q0
+                flat[o + 1] = a1 * q0
+                flat[o + 2] = a2 * q0
+                flat[o + 6] = c0 * q1
+                flat[o + 7] = c1 * q1
+                flat[o + 8] = c2 * q1
             else:
                 b0, b1 = self.bodies
                 j0, j1 = self.joints
