@@ -114,7 +114,7 @@ def _max_bound(doc: dict[str, Any], scen: str) -> str:
     )
 
 
-def _floor_bound(doc: dict[str, Any], scen: str) -> str:
+def _floor_bound(doc: dict[str, Any], scen: str, limit: float) -> str:
     """What bounds the loop: the least Python closed loop, and the Plant API, against bare."""
     L = _get(doc, "layers", scen)
     if not L:
@@ -123,12 +123,23 @@ def _floor_bound(doc: dict[str, Any], scen: str) -> str:
     text = _layers_bound(doc, scen, "impc")
     if "floor" in L:
         f = L["floor"]
-        text = (
+        least = (
             f"the least closed loop a Python loop can run (keep the state, call u = 0, write "
-            f"the input, step; no checks, no arrays) is already {f['ratio_to_bare']:.2f}× "
-            f"({f['per_step_us']:.1f} against {bare:.1f} µs/step), so the target needs the loop "
-            f"out of Python; " + text
+            f"the input, step; no checks, no arrays) is {f['ratio_to_bare']:.2f}× "
+            f"({f['per_step_us']:.1f} against {bare:.1f} µs/step)"
         )
+        room = limit * bare - f["per_step_us"]
+        extra = L["loop_zero"]["per_step_us"] - f["per_step_us"]
+        if room <= 0:
+            least += ", above the target by itself: the target needs the loop out of Python"
+        else:
+            least += (
+                f", which leaves {room:.2f} µs per step for what run_closed_loop does beyond it "
+                f"(the input's and the state's checks, the plant's clipping and bookkeeping, "
+                f"the trajectory's columns, the measurement, the compute-time stamps); they "
+                f"take {extra:.1f} µs"
+            )
+        text = least + "; " + text
     return text
 
 
@@ -294,7 +305,7 @@ def raised(doc: dict[str, Any]) -> list[dict[str, Any]]:
                 L["loop_zero"]["ratio_to_bare"],
                 "×",
                 "max",
-                _floor_bound(doc, scen),
+                _floor_bound(doc, scen, 1.5),
             )
         )
         for key, limit in (("dob_mpc", 2.0), ("impc", 4.0)):
