@@ -57,6 +57,7 @@ def _sweep_results() -> dict[str, Any]:
             "workers": m.get("workers"),
             "runs_per_s": m.get("runs_per_s"),
             "median_s": m.get("median_s"),
+            "wall_times_s": m.get("wall_times_s"),
         }
         for m in doc.get("modes", [])
     ]
@@ -66,9 +67,12 @@ def _sweep_results() -> dict[str, Any]:
     two = [m for m in doc.get("modes", []) if m.get("workers") == 2]
     n_runs = (doc.get("study") or {}).get("runs")
     cpu = two[0].get("run_cpu_s_by_controller") if two else None
+    overhead_fastest = None
     if two and n_runs and cpu:
         per_run = sum(cpu.values()) / len(cpu)
         overhead = two[0]["median_s"] * 2 / (n_runs * per_run)
+        if two[0].get("wall_times_s"):
+            overhead_fastest = min(two[0]["wall_times_s"]) * 2 / (n_runs * per_run)
     return {
         "available": True,
         "path": str(path.relative_to(ROOT)),
@@ -78,6 +82,7 @@ def _sweep_results() -> dict[str, Any]:
         "modes": modes,
         "speedup_2_vs_1": doc.get("speedup_2_vs_1"),
         "overhead_2_workers": overhead,
+        "overhead_2_workers_fastest_repeat": overhead_fastest,
     }
 
 
@@ -170,6 +175,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         from benchmarks.targets import evaluate
 
         doc = json.loads(args.from_json.read_text())
+        # The sweep section is a copy of bench_sweep.json: when that file is still the same
+        # measurement (the same commit), copy it again, so newer fields of the copy show.
+        fresh = _sweep_results()
+        commit = (doc.get("sweeps") or {}).get("machine", {}).get("commit")
+        if fresh.get("available") and fresh.get("machine", {}).get("commit") == commit:
+            doc["sweeps"] = fresh
         doc["targets"] = evaluate(doc)  # the targets' wording may be newer than the file
         write_docs(doc, args.docs or ROOT / "docs" / "performance.md")
         return doc

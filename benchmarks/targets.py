@@ -362,6 +362,20 @@ def raised(doc: dict[str, Any]) -> list[dict[str, Any]]:
         )
         rows.append(_row("`trms --version` wall, median", 0.1, w["trms --version"], "s", "max"))
     ov = _get(doc, "sweeps", "overhead_2_workers")
+    bound = (
+        "from `python -m benchmarks.bench_sweep` (benchmarks/results/bench_sweep.json, "
+        f"{_get(doc, 'sweeps', 'machine', 'commit') or 'unknown commit'}): "
+        "the 8-run study on a local cluster, its median wall time"
+    )
+    two = [m for m in _get(doc, "sweeps", "modes") or [] if m.get("workers") == 2]
+    walls = two[0].get("wall_times_s") if two else None
+    fastest = _get(doc, "sweeps", "overhead_2_workers_fastest_repeat")
+    if walls and fastest is not None:
+        bound += (
+            f"; on 2 workers the {len(walls)} repeats took {min(walls):.2f}–{max(walls):.2f} s "
+            f"(the fastest gives {fastest:.2f}): the client, the scheduler and both workers "
+            "share this machine's 2 cores"
+        )
     rows.append(
         _row(
             "sweep overhead: wall × workers / the runs' own CPU time, 2 workers",
@@ -369,9 +383,7 @@ def raised(doc: dict[str, Any]) -> list[dict[str, Any]]:
             ov,
             "×",
             "max",
-            "from `python -m benchmarks.bench_sweep` (benchmarks/results/bench_sweep.json, "
-            f"{_get(doc, 'sweeps', 'machine', 'commit') or 'unknown commit'}): "
-            "the 8-run study on a local cluster, its median wall time"
+            bound
             if ov is not None
             else "not in benchmarks/results/bench_sweep.json: run python -m benchmarks.bench_sweep",
         )
