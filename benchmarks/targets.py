@@ -7,6 +7,7 @@ layers, the process start-up).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 SCENARIOS = ("paper_step", "paper_circle")
@@ -160,6 +161,28 @@ def _controller_bound(doc: dict[str, Any], scen: str, key: str) -> str:
     )
 
 
+def _whole_runs(
+    doc: dict[str, Any],
+    scen: str,
+    limits: tuple[tuple[str, float], ...],
+    suffix: str,
+    bound: Callable[[dict[str, Any], str, str], str],
+) -> list[dict[str, Any]]:
+    """The rows "<controller> whole run / bare loop" of ``scen``, one per (key, limit)."""
+    L = doc["layers"][scen]
+    return [
+        _row(
+            f"{key} whole run / bare loop ({scen}){suffix}",
+            limit,
+            L[key]["ratio_to_bare"],
+            "×",
+            "max",
+            bound(doc, scen, key),
+        )
+        for key, limit in limits
+    ]
+
+
 def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:
     """Return the targets table rows for a results document."""
     rows = []
@@ -226,17 +249,7 @@ def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:
         L = _get(doc, "layers", scen)
         if not L:
             continue
-        for key, limit in (("dob_mpc", 10), ("impc", 30)):
-            rows.append(
-                _row(
-                    f"{key} whole run / bare loop ({scen})",
-                    limit,
-                    L[key]["ratio_to_bare"],
-                    "×",
-                    "max",
-                    _layers_bound(doc, scen, key),
-                )
-            )
+        rows += _whole_runs(doc, scen, (("dob_mpc", 10), ("impc", 30)), "", _layers_bound)
     L = _get(doc, "layers", "paper_step")
     for key, name in (("impc", "IMPC"), ("dob_mpc", "DOB-MPC")):
         rec, bare = _get(L, f"{key}+record"), _get(L, f"{key}+record_no_plans")
@@ -308,17 +321,7 @@ def raised(doc: dict[str, Any]) -> list[dict[str, Any]]:
                 _floor_bound(doc, scen, 1.5),
             )
         )
-        for key, limit in (("dob_mpc", 2.0), ("impc", 4.0)):
-            rows.append(
-                _row(
-                    f"{key} whole run / bare loop ({scen}){RAISED}",
-                    limit,
-                    L[key]["ratio_to_bare"],
-                    "×",
-                    "max",
-                    _controller_bound(doc, scen, key),
-                )
-            )
+        rows += _whole_runs(doc, scen, (("dob_mpc", 2.0), ("impc", 4.0)), RAISED, _controller_bound)
     st = _get(doc, "per_step", "paper_step", "impc")
     if st:
         rows.append(
