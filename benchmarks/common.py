@@ -26,6 +26,9 @@ EXPERIMENTS = ROOT / "experiments"
 DEADLINE_S = 1e-3
 """The control period of the paper's rig: a controller call must finish within it [s]."""
 
+RERUN_FIXED = "rerun: import, one log to a file, exit"
+"""The e2e label of the process that prices Rerun alone (:mod:`benchmarks.process`)."""
+
 
 @dataclass(frozen=True)
 class Settings:

@@ -3,7 +3,7 @@
 Layers, each a whole run of the same simulated length on the same MuJoCo model:
 
 1. ``bare``: raw ``mujoco.mj_step2``/``mj_step1`` in a Python loop that copies the sensor data
-   and writes the controls every step: the floor of any Python loop on this plant;
+   and writes the controls every step: the physics with the least Python around it;
    ``floor``: the least any Python closed loop does per step: the state read into Python
    floats and kept, a controller called (u = 0), its input written into MuJoCo, the split
    step; no checks, no trajectory arrays. What a Python loop cannot go below;

@@ -17,9 +17,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from benchmarks.common import ROOT, Settings
+from benchmarks.common import RERUN_FIXED, ROOT, Settings
 from benchmarks.probe import run_probe
-from benchmarks.targets import RERUN_FIXED
 
 RUN_IMPORTS = (
     "import mujoco, numpy, trms_sim.cli, trms_sim.experiment, trms_sim.recording, "

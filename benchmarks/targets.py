@@ -10,6 +10,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from benchmarks.common import RERUN_FIXED
+
 SCENARIOS = ("paper_step", "paper_circle")
 
 
@@ -295,9 +297,6 @@ def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:
     rows += raised(doc)
     return rows
 
-
-RERUN_FIXED = "rerun: import, one log to a file, exit"
-"""The e2e label of the process that prices Rerun alone (:mod:`benchmarks.process`)."""
 
 RAISED = " (raised)"
 """The suffix of the rows of the raised targets (issue 17), beside the ones they raise."""

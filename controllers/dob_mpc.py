@@ -772,7 +772,7 @@ class DOBMPC(Controller[DOBMPCParams]):
             return None
         nom = self.model
         N = int(self.params.horizon_steps)
-        w = np.concatenate([self._used(), self._r_now])  # [x̂; d̂; r]
+        w = self._stacked()
         U = (self._plan_u @ w).reshape(N, self.m)
         Y = (self._plan_y @ w).reshape(N, self.p)
         thrust = (self._plan_thrust @ w).reshape(N, -1)
@@ -785,6 +785,16 @@ class DOBMPC(Controller[DOBMPCParams]):
             t_s=self._t, Ts=nom.Ts, u=U, y=Y, cost=cost, active_bounds=None,
             thrust=thrust, thrust_now=F_k,
         )  # fmt: skip
+
+    def _stacked(self) -> np.ndarray:
+        """Return [x̂; d̂; r] of the last step, the vector of the plan maps and the cost form.
+
+        A preallocated buffer, refilled per call: read it before the next call.
+        """
+        w = self._w
+        w[: self._nz] = self._used()
+        w[self._nz :] = self._r_now
+        return w
 
     # ------------------------------------------------------------------ telemetry
     def _fill_telemetry(self) -> None:
@@ -810,9 +820,7 @@ class DOBMPC(Controller[DOBMPCParams]):
         tel["observer/innovation_1"] = inn[0]
         tel["observer/innovation_2"] = inn[1]
         if self._stepped:
-            w = self._w  # [x̂; d̂; r], preallocated
-            w[: self._nz] = v
-            w[self._nz :] = self._r_now
+            w = self._stacked()
             tel["cost"] = float(w @ self._cost_form @ w)
         else:
             tel["cost"] = math.nan

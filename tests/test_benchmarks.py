@@ -101,7 +101,8 @@ def test_key_numbers(quick):
     assert set(doc["memory"]) == {"impc", "impc+record", "dob_mpc", "dob_mpc+record"}
     assert doc["memory"]["impc+record"]["rrd_bytes"] > 0
     assert "trms run" in doc["e2e"]["wall_s"]
-    from benchmarks.targets import RAISED, RERUN_FIXED
+    from benchmarks.common import RERUN_FIXED
+    from benchmarks.targets import RAISED
 
     assert doc["e2e"]["wall_s"][RERUN_FIXED] > 0  # Rerun's fixed cost, beside the run
     # The raised loop target says what bounds it: the least closed loop, in the same run.

@@ -221,7 +221,6 @@ def run_closed_loop(
         traj.y,
         traj.compute_time_s,
     )
-    TEL = np.full((m, len(tel_names)), np.nan)
     warnings = [d.warning[w] for w in _BAD_WARNINGS]
     u_applied, thrust = buf.u_applied, buf.thrust
     qpos, qvel = buf.qpos, buf.qvel
@@ -268,9 +267,9 @@ def run_closed_loop(
             Y[ctrl_rows] = ch.y[:cj]
             CT[ctrl_rows] = ch.ct[:cj]
             if n_tel:
-                TEL[ctrl_rows] = np.reshape(ch.tel[: cj * n_tel], (cj, n_tel))
+                values = np.reshape(ch.tel[: cj * n_tel], (cj, n_tel))
                 for i, name in enumerate(tel_names):
-                    traj.telemetry[name][ctrl_rows] = TEL[ctrl_rows, i]
+                    traj.telemetry[name][ctrl_rows] = values[:, i]
                 if planner is not None and "cost" in traj.telemetry:
                     # A controller that declares its cost as telemetry reports it at every call.
                     COST[ctrl_rows] = traj.telemetry["cost"][ctrl_rows]
