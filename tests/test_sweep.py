@@ -24,6 +24,7 @@ from trms_sim.sweep import (
     LOCK_NAME,
     STATUSES,
     load_sweep,
+    quiet_local_shutdown,
     random_values,
     run_one,
     run_sweep,
@@ -322,6 +323,39 @@ def test_the_table_has_flat_metric_columns_the_varied_keys_and_the_run_facts(tmp
     assert json.loads(table.schema.metadata[b"trms_sweep"])["keys"] == sw.keys
     csv = result.results_csv.read_text().splitlines()
     assert len(csv) == 3 and '"rmse.x1"' in csv[0]
+
+
+def _distributed_log_level() -> int:
+    import logging
+
+    return logging.getLogger("distributed").getEffectiveLevel()
+
+
+def test_closing_a_local_cluster_mid_run_mutes_distributeds_logs_in_its_workers_and_here():
+    import logging
+    import time
+
+    from distributed import Client
+
+    names = ("distributed", "tornado", "asyncio")
+    before = {n: logging.getLogger(n).level for n in names}
+    cluster = start_local_cluster(2)
+    c = Client(cluster)
+    try:
+        # The workers start with errors shown (a heartbeat's failure included).
+        assert all(v <= logging.ERROR for v in c.run(_distributed_log_level).values())
+        busy = c.submit(time.sleep, 3.0, pure=False)  # a worker inside a task, as after Ctrl-C
+        time.sleep(0.5)
+        quiet_local_shutdown(c)
+        levels = c.run(_distributed_log_level)
+        assert len(levels) == 2 and all(v > logging.CRITICAL for v in levels.values())
+        assert _distributed_log_level() > logging.CRITICAL
+        assert not busy.done()  # muted while the run went on, not after it ended
+    finally:
+        c.close()
+        cluster.close()
+        for n, level in before.items():
+            logging.getLogger(n).setLevel(level)
 
 
 # ---------------------------------------------------------------------------- CLI

@@ -44,7 +44,7 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
     Raises:
         typer.Exit: (exit 2, one line) both options given, or no connection could be made.
     """
-    from trms_sim.sweep import default_workers, start_local_cluster
+    from trms_sim.sweep import default_workers, quiet_local_shutdown, start_local_cluster
 
     if workers is not None and scheduler is not None:
         raise fail("--workers and --scheduler exclude each other")
@@ -69,6 +69,8 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
     try:
         yield client
     finally:
+        if cluster is not None:
+            quiet_local_shutdown(client)
         client.close()
         if cluster is not None:
             cluster.close()

@@ -57,7 +57,13 @@ def sweep(
     # `trms --version` imports this module.
     from trms_sim.config import ConfigError
     from trms_sim.errors import EXIT_INTERRUPTED
-    from trms_sim.sweep import SweepBusyError, SweepInterruptedError, load_sweep, run_sweep
+    from trms_sim.sweep import (
+        SweepBusyError,
+        SweepInterruptedError,
+        load_sweep,
+        quiet_dask_logs,
+        run_sweep,
+    )
 
     if workers is not None and scheduler is not None:
         raise fail("--workers and --scheduler exclude each other")
@@ -91,9 +97,9 @@ def sweep(
                 raise fail(str(exc)) from None
             except SweepInterruptedError as exc:
                 interrupted = exc
-                _quiet_dask()  # the workers being cancelled are no news to the user
+                quiet_dask_logs()  # the workers being cancelled are no news to the user
     except KeyboardInterrupt:  # before the runs (starting the cluster): nothing to keep
-        _quiet_dask()
+        quiet_dask_logs()
         raise
     if interrupted is not None:
         err_console.print(str(interrupted), markup=False, highlight=False, soft_wrap=True)
@@ -125,14 +131,6 @@ def sweep(
         )
     if result.failed:
         raise typer.Exit(1)
-
-
-def _quiet_dask() -> None:
-    """Silence distributed's shutdown logs (cancelled tasks, closed comms) after an interrupt."""
-    import logging
-
-    for name in ("distributed", "tornado", "asyncio"):
-        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
 
 
 class _SweepProgress:

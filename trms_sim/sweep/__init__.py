@@ -24,6 +24,8 @@ from trms_sim.sweep.execute import (
     SweepInterruptedError,
     SweepResult,
     default_workers,
+    quiet_dask_logs,
+    quiet_local_shutdown,
     run_sweep,
     start_local_cluster,
 )
@@ -88,6 +90,8 @@ __all__ = [
     "new_record",
     "parse_sweep",
     "plain_value",
+    "quiet_dask_logs",
+    "quiet_local_shutdown",
     "random_values",
     "read_results",
     "run_one",

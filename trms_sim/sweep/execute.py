@@ -34,6 +34,8 @@ __all__ = [
     "SweepInterruptedError",
     "default_workers",
     "start_local_cluster",
+    "quiet_dask_logs",
+    "quiet_local_shutdown",
     "run_sweep",
 ]
 
@@ -79,6 +81,33 @@ def start_local_cluster(n_workers: int = 2) -> Any:
     finally:
         if main:
             signal.signal(signal.SIGINT, old)
+
+
+def quiet_dask_logs() -> None:
+    """Silence distributed's logs (and tornado's, asyncio's) in this process, from now on.
+
+    For a cluster about to close: what it logs then (cancelled tasks, closed comms) is no news
+    to the user.
+    """
+    import logging
+
+    for name in ("distributed", "tornado", "asyncio"):
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+
+
+def quiet_local_shutdown(client: Any) -> None:
+    """Silence distributed's logs in this process and in each worker of ``client``'s cluster.
+
+    Call it just before closing a local cluster. Closing one whose workers are still inside a
+    run (after Ctrl-C) races their heartbeats against the scheduler's shutdown, and a worker
+    process then prints "Failed to communicate with scheduler during heartbeat" with a
+    traceback to the terminal it shares (seen in a CI run of the Ctrl-C test). Only for
+    a cluster this process started: a ``--scheduler`` cluster's workers are not ours to mute.
+    """
+    quiet_dask_logs()
+    # A worker that is already gone, or a broken comm, must not stop the close that follows.
+    with contextlib.suppress(Exception):
+        client.run(quiet_dask_logs, on_error="ignore")
 
 
 @dataclass
