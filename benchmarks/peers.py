@@ -43,7 +43,8 @@ def samples(data: dict[str, Any], settings: Settings) -> dict[str, list[np.ndarr
 
     ``spread``: chunks of 50 steps evenly spread over the whole run, so together they have the
     run's mix of shortcut and solver steps. ``window``: one contiguous chunk from 50 steps
-    before the first step that needed the solver, so most of it solves a constrained QP.
+    before the first constrained step (a bound active: solved, or proved saturated without
+    the solver), so most of it solves a constrained QP.
     Each chunk is preceded by :data:`WARMUP` untimed steps (a real controller runs every step
     and warm-starts from the previous one; a chunk taken out of the run must not start cold).
     """
@@ -52,8 +53,8 @@ def samples(data: dict[str, Any], settings: Settings) -> dict[str, list[np.ndarr
     n_chunks = max(1, settings.peer_spread // size)
     starts = np.linspace(WARMUP + 1, m - size, n_chunks).round().astype(int)
     spread = [np.arange(s0, s0 + size) for s0 in starts]
-    solved = np.flatnonzero(data["shortcut"] == 0)
-    start = max(WARMUP + 1, int(solved[0]) - 50) if len(solved) else WARMUP + 1
+    constrained = np.flatnonzero(data["active_bounds"] > 0)
+    start = max(WARMUP + 1, int(constrained[0]) - 50) if len(constrained) else WARMUP + 1
     window = [np.arange(start, min(m, start + settings.peer_window))]
     return {"spread": spread, "window": window}
 

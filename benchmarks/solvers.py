@@ -146,7 +146,8 @@ def replay(ctrl: IMPC, traj: Trajectory, *, solver_time: bool = False) -> dict[s
 
 
 def variants(osqp_eps: float) -> dict[str, dict[str, Any]]:
-    """Return the compared IMPC variants by label: solver x shortcut x split."""
+    """Return the compared IMPC variants by label: solver x shortcut x split, and for DAQP
+    with the shortcut, the saturated shortcut off."""
     out = {}
     for solver in ("daqp", "osqp"):
         for shortcut in (True, False):
@@ -162,6 +163,11 @@ def variants(osqp_eps: float) -> dict[str, dict[str, Any]]:
                 if solver == "osqp":
                     params |= {"osqp_eps_abs": osqp_eps, "osqp_eps_rel": osqp_eps}
                 out[label] = params
+                if solver == "daqp" and shortcut:
+                    # The unconstrained shortcut alone: DAQP solves the saturated plans too.
+                    out[label.replace("daqp", "daqp no-saturated")] = params | {
+                        "saturated_shortcut": False
+                    }
     return out
 
 
@@ -244,6 +250,7 @@ def run_solvers(settings: Settings, log) -> tuple[dict[str, Any], dict[str, Any]
         "theta": ref[0]["theta"],
         "u": ref[0]["u"],
         "shortcut": ref[0]["shortcut"],
+        "active_bounds": ref[0]["active_bounds"],
         "time_s": np.median(np.stack([r["time_s"] for r in ref]), axis=0),
     }
     return section, data
@@ -252,12 +259,14 @@ def run_solvers(settings: Settings, log) -> tuple[dict[str, Any], dict[str, Any]
 def solver_only(exp: Experiment, traj: Trajectory, settings: Settings, log) -> dict[str, Any]:
     """Split the per-step time of DAQP steps into the solver's own time and the rest.
 
-    For the default (split, n = 100 per rotor) and the unsplit QP (n = 200), shortcut on, and
-    the split QP with the shortcut off (DAQP every step).
+    For the default (split, n = 100 per rotor) and the unsplit QP (n = 200), shortcut on; the
+    split QP without the saturated shortcut (DAQP also on the plans at their bounds); and the
+    split QP with the shortcut off (DAQP every step).
     """
     cases = {
         "daqp (split, n=100 per block)": {},
         "daqp no-split (n=200)": {"split_qp": False},
+        "daqp no-saturated (split)": {"saturated_shortcut": False},
         "daqp no-shortcut (split)": {"unconstrained_shortcut": False},
     }
     out = {}

@@ -67,7 +67,8 @@ TELEMETRY_FIELDS = (
     TelemetryField(
         "solver/status",
         "1",
-        "controllers.qp.QPStatus of the step: 2 UNCONSTRAINED (no solver call), 1 OPTIMAL, "
+        "controllers.qp.QPStatus of the step: 2 UNCONSTRAINED (the unconstrained optimum), "
+        "1 OPTIMAL (solved, or proved saturated), "
         "< 0 the first failed block's failure (−1 MAX_ITER, −2 INFEASIBLE, −3 INACCURATE, "
         "−4 FAILED)",
     ),
@@ -76,7 +77,9 @@ TELEMETRY_FIELDS = (
         "solver/fallbacks", "1", "steps since reset in which a solve failed (cumulative)"
     ),
     TelemetryField("solver/active_bounds", "1", "input bounds active in the applied plan"),
-    TelemetryField("solver/used_shortcut", "1", "1 when no solver was called this step"),
+    TelemetryField(
+        "solver/used_shortcut", "1", "1 when no solver was called this step (either shortcut)"
+    ),
     TelemetryField(
         "cost", "1", "eq. (5) at the applied plan U, constant included (the QP's optimal value)"
     ),
@@ -328,6 +331,12 @@ class IMPCParams(ControllerParams):
         description="skip the solver when the unconstrained optimum satisfies the bounds "
         "(it is then the optimum); False always calls the solver, for benchmarks (no unit)",
     )
+    saturated_shortcut: bool = Field(
+        True,
+        description="skip the solver also when a rotor's whole plan at one bound satisfies "
+        "the QP's optimality (KKT) conditions, to the rounding of their computation (it is "
+        "then the optimum); only with unconstrained_shortcut (no unit)",
+    )
     split_qp: bool = Field(
         True,
         description="solve independent blocks of the QP separately when the Hessian is "
@@ -456,7 +465,8 @@ class IMPC(Controller[IMPCParams]):
                 qp.H, qp.K_theta, qp.lb, qp.ub,
                 groups=[np.arange(i, N * m, m) for i in range(m)],
                 backend=pr.solver, options=opts, split=pr.split_qp,
-                shortcut=pr.unconstrained_shortcut, cold_start_guess=pr.cold_start_guess,
+                shortcut=pr.unconstrained_shortcut, saturated_shortcut=pr.saturated_shortcut,
+                cold_start_guess=pr.cold_start_guess,
                 fallback=pr.fallback,
             )  # fmt: skip
         except ValueError as exc:  # a backend refusing the Hessian is a design error, not a bug
@@ -524,6 +534,7 @@ class IMPC(Controller[IMPCParams]):
         self.fallbacks = 0
         self._status = QPStatus.NOT_SOLVED
         self._iterations = 0
+        self._called = False
         self._rejected = False
         self._F[:] = 0.0
         if self.observer is not None:
@@ -614,6 +625,7 @@ class IMPC(Controller[IMPCParams]):
         # logging is not on the control deadline.
         self._status = status
         self._iterations = self.solver.iterations
+        self._called = self.solver.called
         self._rejected = False
         self._t = t
         return u.copy()
@@ -634,14 +646,16 @@ class IMPC(Controller[IMPCParams]):
         * ``x_hat/x1..x4``: the state x_k the step used (measured or estimated)
           [rad, rad, rad/s, rad/s];
         * ``solver/status``: a :class:`controllers.qp.QPStatus` code for the step:
-          2 UNCONSTRAINED (no solver call), 1 OPTIMAL (every solved block optimal), negative:
-          the failure of the first failed block;
+          2 UNCONSTRAINED (the unconstrained optimum, no solver call), 1 OPTIMAL (every other
+          block solved to optimality or proved saturated), negative: the failure of the first
+          failed block;
         * ``solver/iterations``: solver iterations this step, summed over blocks;
         * ``solver/fallbacks``: steps since ``reset`` in which a solve failed and the fallback
           was applied (cumulative);
         * ``solver/active_bounds``: bounds active in the applied plan (solved and fallback
           blocks; shortcut blocks have none);
-        * ``solver/used_shortcut``: 1 when no solver was called this step, else 0;
+        * ``solver/used_shortcut``: 1 when no solver was called this step (the unconstrained
+          or the saturated shortcut), else 0 (a rejected step included);
         * ``cost``: eq. (5) at the step's plan U and θ, constant included (the value
           :meth:`prediction` reports, at every step); NaN after a rejected step.
         """
@@ -670,7 +684,7 @@ class IMPC(Controller[IMPCParams]):
         tel["solver/iterations"] = float(self._iterations)
         tel["solver/fallbacks"] = float(self.fallbacks)
         tel["solver/active_bounds"] = float(active)
-        tel["solver/used_shortcut"] = 1.0 if status is QPStatus.UNCONSTRAINED else 0.0
+        tel["solver/used_shortcut"] = 0.0 if self._called or self._rejected else 1.0
         return tel
 
     # ------------------------------------------------------------------ StateEstimator

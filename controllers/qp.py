@@ -575,7 +575,7 @@ def independent_blocks(H: np.ndarray, groups: list[np.ndarray] | None = None) ->
 
 
 # How a block's plan was obtained in the last solve.
-_SHORTCUT, _SOLVED, _FALLBACK = 0, 1, 2
+_SHORTCUT, _SOLVED, _FALLBACK, _SATURATED = 0, 1, 2, 3
 
 
 class _Block:
@@ -595,6 +595,8 @@ class _Block:
         "runs",
         "warm",
         "state",
+        "H",
+        "kkt_tol",
     )
 
     def __init__(
@@ -620,6 +622,13 @@ class _Block:
         self.runs = runs  # (start, stop) of each group's run of values, block-local
         self.warm = False  # the solver's working set is from the previous solve
         self.state = _SHORTCUT  # how the last solve got this block's plan
+        self.H = solver.H
+        # The rounding bound of a computed gradient entry g_i = Σ_j H_ij δ_j, δ = z − z*:
+        # |fl(g_i) − g_i| ≤ γ Σ_j |H_ij| |δ_j| ≤ γ (Σ_j |H_ij|) max|δ|, with γ = (n + 2) ε
+        # (the dot product's n terms and the subtraction forming δ, with a factor 2 to
+        # spare). A multiplier whose sign is wrong by less than that is zero to the data.
+        n = len(U)
+        self.kkt_tol = (n + 2) * np.finfo(float).eps * np.abs(self.H).sum(axis=1)
 
     def guess_active(self) -> np.ndarray:
         """Return a guess of the active set for a cold start (+1 upper, −1 lower, 0 none).
@@ -645,6 +654,61 @@ class _Block:
         g = self.solver.H @ (z - U)  # = H z + f, since H z* = −f
         # Multiplier λ = −g: an upper bound holds with λ > 0, a lower one with λ < 0.
         return np.where(side * g < 0.0, side, 0.0)
+
+    def saturate(self) -> bool:
+        """Replace U by the block's optimum when that optimum is the whole block at its bounds.
+
+        A candidate exists when, in every group run, the unconstrained optimum z* (in ``U``)
+        violates one bound everywhere (all above the upper, or all below the lower bound):
+        z is then the run at that bound. It is the optimum if it satisfies the KKT conditions
+        of the box QP: every bound is active, so the multiplier λ = −g, g = H (z − z*) the
+        cost gradient at z, must be ≥ 0 on an upper and ≤ 0 on a lower bound. The QP is
+        strictly convex, so a KKT point is the unique optimum: no solver is needed. The sign
+        test allows each entry its rounding bound (:attr:`kkt_tol`), since the last move of
+        an MPC plan at its bound has g = 0 in exact arithmetic (its only cost is Δu, zero
+        there), which the computed g misses by ~1e-12.
+
+        Returns:
+            True when U now holds the optimum (each entry exactly at its bound), else False
+            with U unchanged.
+        """
+        U, lb, ub = self.U, self.lb, self.ub
+        if self.uniform and len(self.runs) == 1:
+            # One run, one bound: a test of z*'s extremes (the common case, one input).
+            if U[U.argmin()] > self.hi:
+                z = ub
+                side = 1.0
+            elif U[U.argmax()] < self.lo:
+                z = lb
+                side = -1.0
+            else:
+                return False
+            delta = self.tmp
+            np.subtract(z, U, out=delta)  # < 0 everywhere on the upper side, > 0 on the lower
+            g = self.H @ delta
+            if side > 0:  # λ = −g ≥ 0, to the rounding bound (max|δ| = −min δ)
+                ok = bool(np.all(g <= self.kkt_tol * -delta[delta.argmin()]))
+            else:  # λ = −g ≤ 0 (max|δ| = max δ)
+                ok = bool(np.all(g >= self.kkt_tol * -delta[delta.argmax()]))
+            if not ok:
+                return False
+            np.copyto(U, z)
+            return True
+        z = np.empty(len(U))
+        sides = np.empty(len(U))
+        for a, b in self.runs:
+            if np.all(U[a:b] > ub[a:b]):
+                z[a:b], sides[a:b] = ub[a:b], 1.0
+            elif np.all(U[a:b] < lb[a:b]):
+                z[a:b], sides[a:b] = lb[a:b], -1.0
+            else:
+                return False
+        delta = z - U
+        g = self.H @ delta
+        if not np.all(sides * g <= self.kkt_tol * np.abs(delta).max()):
+            return False
+        np.copyto(U, z)
+        return True
 
     def feasible(self) -> bool:
         """Return True when the block's current U lies within its bounds (exactly)."""
@@ -689,6 +753,9 @@ class SplitQP:
         backend: ``"daqp"`` or ``"osqp"``; ``options`` its keyword options.
         split: False keeps one block (the joint QP), for comparison.
         shortcut: False calls the backend on every block at every solve, for benchmarks.
+        saturated_shortcut: skip the backend also when a block's optimum is the whole block at
+            its bounds, proved by the KKT conditions (:meth:`_Block.saturate`). Only with
+            ``shortcut``.
         cold_start_guess: seed a cold DAQP block with :meth:`_Block.guess_active`.
         fallback: ``"clip"`` or ``"shift"``.
 
@@ -698,6 +765,8 @@ class SplitQP:
         z: the last plan, permuted order (a buffer overwritten by every solve).
         iterations: backend iterations of the last solve, summed over blocks.
         failed: whether a block fell back in the last solve.
+        called: whether a backend was called in the last solve (False: every block took a
+            shortcut).
     """
 
     def __init__(
@@ -712,6 +781,7 @@ class SplitQP:
         options: dict[str, Any] | None = None,
         split: bool = True,
         shortcut: bool = True,
+        saturated_shortcut: bool = True,
         cold_start_guess: bool = True,
         fallback: str = "clip",
     ) -> None:
@@ -762,10 +832,12 @@ class SplitQP:
         self._all_uniform = all(b.uniform and b.lo == b0.lo and b.hi == b0.hi for b in self._blocks)
         self._lo, self._hi = b0.lo, b0.hi
         self._shortcut = shortcut
+        self._saturate = shortcut and saturated_shortcut
         self._shift = fallback == "shift"
         self._guess = cold_start_guess and backend == "daqp"
         self.iterations = 0
         self.failed = False
+        self.called = False
         self.reset()
 
     def reset(self) -> None:
@@ -778,20 +850,25 @@ class SplitQP:
             blk.state = _SHORTCUT
         self.iterations = 0
         self.failed = False
+        self.called = False
 
     def solve(self, theta: np.ndarray) -> QPStatus:
         """Solve for θ; the plan is left in :attr:`z` (permuted order). Never raises.
 
         Returns:
-            UNCONSTRAINED when no backend was called, OPTIMAL when every solved block was
-            optimal, else the failure status of the first failed block (it fell back).
+            UNCONSTRAINED when every block took the unconstrained shortcut, OPTIMAL when
+            every other block was solved to optimality or proved saturated (no backend
+            call, :attr:`called` tells), else the failure status of the first failed block
+            (it fell back).
         """
         U = self.z
         np.dot(self._K, theta, out=U)  # the unconstrained optimum, all blocks
         status = QPStatus.UNCONSTRAINED
         iterations = 0
         failed = False
+        called = False
         shortcut = self._shortcut
+        saturate = self._saturate
         # With one bound for all of z, one test covers every block in the common case where
         # all unconstrained optima are feasible; else each block is tested on its own.
         all_in = (
@@ -805,6 +882,15 @@ class SplitQP:
                 blk.warm = False
                 blk.state = _SHORTCUT
                 continue
+            if saturate and blk.saturate():
+                # The optimum without the backend; its working set is now stale, so the next
+                # solve is seeded by the guess, as after the unconstrained shortcut.
+                blk.warm = False
+                blk.state = _SATURATED
+                if status is QPStatus.UNCONSTRAINED:
+                    status = QPStatus.OPTIMAL
+                continue
+            called = True
             guess = None if blk.warm or not self._guess else blk.guess_active()
             # blk.U holds this block's unconstrained optimum z* = K θ: the backend takes the
             # linear term in that form (DAQP's fastest), so F θ is never formed.
@@ -828,6 +914,7 @@ class SplitQP:
         self._have_plan = True
         self.iterations = iterations
         self.failed = failed
+        self.called = called
         return status
 
     def _fall_back(self, blk: _Block) -> None:
@@ -856,12 +943,14 @@ class SplitQP:
         """Return the number of bounds active in the last plan.
 
         Solved blocks count by their backend's tolerance, fallback plans exactly; shortcut
-        blocks have none.
+        blocks have none, saturated blocks all theirs.
         """
         n = 0
         for blk in self._blocks:
             if blk.state == _SOLVED:
                 n += blk.solver.result.n_active
+            elif blk.state == _SATURATED:
+                n += len(blk.U)
             elif blk.state == _FALLBACK:
                 n += int(np.count_nonzero((blk.U <= blk.lb) | (blk.U >= blk.ub)))
         return n

@@ -194,7 +194,7 @@ def test_peers_agree_on_a_tiny_problem():
     )
     traj = reference_run(exp)
     res = replay(make_impc(exp), traj)
-    idx = np.flatnonzero(res["shortcut"] == 0)[:5]  # constrained steps
+    idx = np.flatnonzero(res["active_bounds"] > 0)[:5]  # constrained: solved, or saturated
     assert len(idx)
     cvx = CvxpyIMPC(exp, "CLARABEL", _clarabel(1e-10))
     dmp = DoMpcIMPC(exp, 1e-10)

@@ -442,3 +442,27 @@ def test_the_state_estimate_is_the_state_the_step_used_and_there_is_no_disturban
     assert np.array_equal(ctrl.x_hat, x) and ctrl.d_hat is None
     ctrl.step(NOM.Ts, np.full(6, np.nan), np.zeros(2))  # rejected: no plan, no estimate
     assert ctrl.prediction() is None and np.all(np.isnan(ctrl.x_hat))
+
+
+def test_a_plan_wholly_at_a_bound_is_daqps_plan_without_calling_daqp():
+    # Rotor 1 below its reference, moving down, with u_{k−1} at the upper bound: its
+    # unconstrained plan lies above 15 N at every step of the horizon. Rotor 2 (u_{k−1} = 0,
+    # no error) is unconstrained.
+    theta = np.array([-0.5, 0.0, 5e-4, 0.0, 0.0, 0.0, -0.2, 0.0, 15.0, 0.0])
+    fast = IMPC(NOM, {})
+    slow = IMPC(NOM, {"saturated_shortcut": False})
+    for c in (fast, slow):
+        assert c.solver.solve(theta) is QPStatus.OPTIMAL
+    assert slow.solver.called and slow.solver.iterations >= 1
+    assert not fast.solver.called and fast.solver.iterations == 0
+    assert np.abs(fast.solver.solution() - slow.solver.solution()).max() <= 1e-12  # [N]
+    u1 = fast.solver.solution()[0::2]
+    assert np.all(u1 == 15.0) and fast.solver.active_bounds() == fast.N
+    # The last move's gradient is zero in exact arithmetic; computed, it has the wrong sign
+    # by rounding (λ = −g < 0 on an upper bound). The rounding allowance admits it, where a
+    # plain sign test would have sent the plan to DAQP.
+    blk = fast.solver._blocks[0]  # rotor 1's block
+    delta = blk.ub - (fast.solver._K @ theta)[blk.sl]  # z − z*, < 0 on the upper side
+    g = blk.H @ delta
+    assert 0.0 < g[-1] <= blk.kkt_tol[-1] * -delta.min()
+    assert g[-1] <= 1e-12 * np.abs(g).max()

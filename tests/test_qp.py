@@ -295,3 +295,62 @@ def test_the_split_qp_falls_back_on_failure_by_clipping_or_shifting():
     assert shift.solve(-theta) == QPStatus.MAX_ITER  # now the previous plan, shifted
     for g in groups:  # each group's values one place earlier, the last held
         assert np.array_equal(shift.solution()[g], np.append(first[g][1:], first[g][-1]))
+
+
+def _beyond_one_bound(seed: int, n: int, coupled: bool):
+    """A box QP whose unconstrained optimum lies beyond one bound at every entry.
+
+    ``coupled=False``: a diagonally dominant Hessian with non-negative entries; the gradient
+    at the bound, H (z − z*), then has the sign of z − z* everywhere, so the whole plan at
+    the bound is the optimum. ``coupled=True``: a random rotation of a spread spectrum, where
+    some entries of the optimum typically leave the bound.
+    """
+    rng = np.random.default_rng(seed)
+    if coupled:
+        Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+        H = Q @ np.diag(np.logspace(0, 2, n)) @ Q.T
+    else:
+        W = rng.uniform(0.0, 1.0, (n, n))
+        H = 0.5 * (W + W.T) + n * np.eye(n)
+    H = 0.5 * (H + H.T)
+    lb, ub = -np.ones(n), np.ones(n)
+    side = rng.choice([-1.0, 1.0])
+    z_unc = side * (1.0 + rng.uniform(0.01, 3.0, n))  # beyond ub (side +1) or lb (−1)
+    return H, z_unc, lb, ub, side
+
+
+@pytest.mark.parametrize("groups", ["one run", "two runs"])
+def test_a_plan_wholly_beyond_one_bound_gets_the_solvers_optimum_with_or_without_a_call(groups):
+    n = 12
+    runs = [np.arange(n)] if groups == "one run" else [np.arange(0, n, 2), np.arange(1, n, 2)]
+    taken = {True: 0, False: 0}
+    for seed in range(40):
+        H, z_unc, lb, ub, side = _beyond_one_bound(seed, n, coupled=seed % 2 == 1)
+        K = np.diag(z_unc)  # θ = 1: z* = K θ is the constructed optimum
+        theta = np.ones(n)
+        fast = SplitQP(H, K, lb, ub, groups=runs)
+        slow = SplitQP(H, K, lb, ub, groups=runs, saturated_shortcut=False)
+        assert len(fast.blocks) == 1  # coupled by H: the runs share one block
+        assert fast.solve(theta) is QPStatus.OPTIMAL is slow.solve(theta)
+        ref = DAQPBackend(H, lb, ub).solve(-(H @ z_unc))  # the problem given by f, one piece
+        assert slow.called and np.abs(slow.solution() - ref.z).max() <= 1e-12
+        assert np.abs(fast.solution() - ref.z).max() <= 1e-9
+        taken[not fast.called] += 1
+        if not fast.called:
+            # Proved saturated: every entry exactly at the violated bound, all of them active,
+            # the multipliers (the solver's) of the bound's sign.
+            assert np.array_equal(fast.solution(), ub if side > 0 else lb)
+            assert fast.iterations == 0 and fast.active_bounds() == n
+            assert np.array_equal(fast.active_set(), np.full(n, side))
+            assert np.all(side * ref.lam >= -1e-9)
+        else:
+            # Not all at the bound: the solver found entries off it.
+            assert np.any(np.abs(ref.z - (ub if side > 0 else lb)) > 1e-9)
+    assert taken[True] >= 10 and taken[False] >= 10, taken  # both outcomes were exercised
+
+
+def test_the_saturated_shortcut_is_off_without_the_unconstrained_one():
+    H, z_unc, lb, ub, _ = _beyond_one_bound(0, 8, coupled=False)
+    qp = SplitQP(H, np.diag(z_unc), lb, ub, shortcut=False)
+    qp.solve(np.ones(8))
+    assert qp.called and qp.iterations >= 1
