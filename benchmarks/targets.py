@@ -59,8 +59,7 @@ def _impc_bound(doc: dict[str, Any]) -> str:
         return ""
     active = so.get("active_bounds_p50")
     working_set = (
-        f", with a median of {active:.0f} bounds active (a near-full working set for DAQP's "
-        "dual active-set iterations)"
+        f", with a median of {active:.0f} of the 200 bounds (both rotors) active on those steps"
         if active is not None
         else ""
     )
