@@ -595,7 +595,6 @@ class _Block:
         "runs",
         "warm",
         "state",
-        "H",
         "kkt_tol",
     )
 
@@ -622,13 +621,12 @@ class _Block:
         self.runs = runs  # (start, stop) of each group's run of values, block-local
         self.warm = False  # the solver's working set is from the previous solve
         self.state = _SHORTCUT  # how the last solve got this block's plan
-        self.H = solver.H
         # The rounding bound of a computed gradient entry g_i = Σ_j H_ij δ_j, δ = z − z*:
         # |fl(g_i) − g_i| ≤ γ Σ_j |H_ij| |δ_j| ≤ γ (Σ_j |H_ij|) max|δ|, with γ = (n + 2) ε
         # (the dot product's n terms and the subtraction forming δ, with a factor 2 to
         # spare). A multiplier whose sign is wrong by less than that is zero to the data.
         n = len(U)
-        self.kkt_tol = (n + 2) * np.finfo(float).eps * np.abs(self.H).sum(axis=1)
+        self.kkt_tol = (n + 2) * np.finfo(float).eps * np.abs(solver.H).sum(axis=1)
 
     def guess_active(self) -> np.ndarray:
         """Return a guess of the active set for a cold start (+1 upper, −1 lower, 0 none).
@@ -673,39 +671,30 @@ class _Block:
             with U unchanged.
         """
         U, lb, ub = self.U, self.lb, self.ub
+        z: np.ndarray
+        side: float | np.ndarray
         if self.uniform and len(self.runs) == 1:
-            # One run, one bound: a test of z*'s extremes (the common case, one input).
+            # One run, one bound: z*'s extremes decide (the common case, one input).
             if U[U.argmin()] > self.hi:
-                z = ub
-                side = 1.0
+                z, side = ub, 1.0
             elif U[U.argmax()] < self.lo:
-                z = lb
-                side = -1.0
+                z, side = lb, -1.0
             else:
                 return False
-            delta = self.tmp
-            np.subtract(z, U, out=delta)  # < 0 everywhere on the upper side, > 0 on the lower
-            g = self.H @ delta
-            if side > 0:  # λ = −g ≥ 0, to the rounding bound (max|δ| = −min δ)
-                ok = bool(np.all(g <= self.kkt_tol * -delta[delta.argmin()]))
-            else:  # λ = −g ≤ 0 (max|δ| = max δ)
-                ok = bool(np.all(g >= self.kkt_tol * -delta[delta.argmax()]))
-            if not ok:
-                return False
-            np.copyto(U, z)
-            return True
-        z = np.empty(len(U))
-        sides = np.empty(len(U))
-        for a, b in self.runs:
-            if np.all(U[a:b] > ub[a:b]):
-                z[a:b], sides[a:b] = ub[a:b], 1.0
-            elif np.all(U[a:b] < lb[a:b]):
-                z[a:b], sides[a:b] = lb[a:b], -1.0
-            else:
-                return False
-        delta = z - U
-        g = self.H @ delta
-        if not np.all(sides * g <= self.kkt_tol * np.abs(delta).max()):
+        else:
+            z, side = np.empty(len(U)), np.empty(len(U))
+            for a, b in self.runs:
+                if np.all(U[a:b] > ub[a:b]):
+                    z[a:b], side[a:b] = ub[a:b], 1.0
+                elif np.all(U[a:b] < lb[a:b]):
+                    z[a:b], side[a:b] = lb[a:b], -1.0
+                else:
+                    return False
+        delta = self.tmp
+        np.subtract(z, U, out=delta)
+        g = self.solver.H @ delta
+        # λ = −g of the bound's sign: side·g ≤ 0, to the rounding bound.
+        if not np.all(side * g <= self.kkt_tol * np.abs(delta).max()):
             return False
         np.copyto(U, z)
         return True

@@ -463,6 +463,6 @@ def test_a_plan_wholly_at_a_bound_is_daqps_plan_without_calling_daqp():
     # plain sign test would have sent the plan to DAQP.
     blk = fast.solver._blocks[0]  # rotor 1's block
     delta = blk.ub - (fast.solver._K @ theta)[blk.sl]  # z − z*, < 0 on the upper side
-    g = blk.H @ delta
+    g = blk.solver.H @ delta
     assert 0.0 < g[-1] <= blk.kkt_tol[-1] * -delta.min()
     assert g[-1] <= 1e-12 * np.abs(g).max()
