@@ -534,7 +534,6 @@ class IMPC(Controller[IMPCParams]):
         self.fallbacks = 0
         self._status = QPStatus.NOT_SOLVED
         self._iterations = 0
-        self._called = False
         self._rejected = False
         self._F[:] = 0.0
         if self.observer is not None:
@@ -625,7 +624,6 @@ class IMPC(Controller[IMPCParams]):
         # logging is not on the control deadline.
         self._status = status
         self._iterations = self.solver.iterations
-        self._called = self.solver.called
         self._rejected = False
         self._t = t
         return u.copy()
@@ -684,7 +682,9 @@ class IMPC(Controller[IMPCParams]):
         tel["solver/iterations"] = float(self._iterations)
         tel["solver/fallbacks"] = float(self.fallbacks)
         tel["solver/active_bounds"] = float(active)
-        tel["solver/used_shortcut"] = 0.0 if self._called or self._rejected else 1.0
+        # A rejected step called no solver but took no shortcut: 0, as the flag overrides the
+        # previous solve's `called`, which the solver still holds.
+        tel["solver/used_shortcut"] = 0.0 if self._rejected or self.solver.called else 1.0
         return tel
 
     # ------------------------------------------------------------------ StateEstimator
