@@ -52,15 +52,15 @@ def _drive(env: TRMSEnv, controller, seed: int | None = None):
         ("paper_step.toml", ["run.duration_s=4.0"]),
         # Noisy, quantised sensors, and one env step = 2 physics steps (zero-order hold).
         ("noisy_sensors.toml", ["run.duration_s=2.0", "run.control_period_s=0.002"]),
-        # The rig plant: rotor dynamics, ω|ω| thrust, cable, friction (before the IMPC, designed
-        # on the paper's model, diverges there at about 0.6 s).
-        ("rig_step.toml", ["run.duration_s=0.4"]),
+        # The rig plant: rotor dynamics, ω|ω| thrust, cable, friction; its IMPC is designed on
+        # the rig's own linearisation (nominal = "plant"), updating every 50 ms: 20 updates.
+        ("rig_step.toml", ["run.duration_s=1.0"]),
     ],
 )
 def test_the_impc_through_the_env_follows_the_trms_run_trajectory(config, overrides):
     path = EXP / config
     exp, _ = load_experiment(path, overrides)
-    (cc,) = [c for c in exp.controllers if c.name == "impc"]  # the paper's (rig: not impc_plant)
+    (cc,) = [c for c in exp.controllers if c.name == "impc"]  # on the rig: nominal = "plant"
     truth = run_controller(exp, cc, base_dir=path.parent)
     assert truth.status == "ok"
     period = exp.control_period_steps
@@ -321,7 +321,7 @@ def _record_impc(tmp_path, config: str, overrides: list[str]):
 
     path = EXP / config
     exp, _ = load_experiment(path, overrides)
-    (cc,) = [c for c in exp.controllers if c.name == "impc"]  # the paper's (rig: not impc_plant)
+    (cc,) = [c for c in exp.controllers if c.name == "impc"]
     env = RecordEpisode(
         TRMSEnv(path, overrides=overrides, control_period_s=0.001, dtype=np.float64),
         tmp_path / "episodes",

@@ -447,7 +447,7 @@ def test_the_rig_column_takes_plant_mode_tunes_from_the_record_and_says_when_it_
 
     absent = rig_weights(tmp_path / "none.json")
     assert [absent[c].tuned for c in ("impc", "dob_mpc", "lqi")] == [False] * 3
-    assert absent["impc"].parameters == {"nominal": "plant"}  # rig_step.toml's impc_plant
+    assert absent["impc"].parameters == {"nominal": "plant"}  # rig_step.toml's impc
     assert all("not tuned" in w.source and "absent" in w.source for w in absent.values())
     assert rig_weight_set(absent).title == "shipped weights (not tuned)"
 

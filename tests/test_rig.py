@@ -639,25 +639,23 @@ def test_a_rig_table_on_a_model_without_rotors_is_rejected_with_exit_2(tmp_path)
 
 
 @pytest.mark.parametrize("scenario", ["rig_step", "rig_circle"])
-def test_trms_run_on_a_rig_scenario_runs_every_controller_and_writes_their_outputs(
+def test_trms_run_on_a_rig_scenario_flies_every_controller_and_writes_their_outputs(
     scenario, tmp_path
 ):
-    # The paper's controllers may diverge on the rig (exit 1, a finding, not a failure of the
-    # tool); the run must complete and write every output up to the end or the divergence.
+    # Every controller a rig scenario ships flies it (issue 23; tests/test_rig_flight.py judges
+    # the whole runs): the command exits 0 and writes each one's outputs. The first 10 s (the
+    # pitch step up; a sixth of the circle) keep it cheap.
     res = runner.invoke(app, ["run", str(EXPERIMENTS / f"{scenario}.toml"), "--out",
-                              str(tmp_path), "--quiet"])  # fmt: skip
-    assert res.exit_code in (0, 1), res.output
+                              str(tmp_path), "--quiet", "--set", "run.duration_s=10.0"])  # fmt: skip
+    assert res.exit_code == 0, res.output
     out = tmp_path / scenario
     doc = json.loads((out / "metrics.json").read_text())
     exp, _ = load_experiment(EXPERIMENTS / f"{scenario}.toml")
-    assert set(doc["controllers"]) == {c.name for c in exp.controllers}
+    assert set(doc["controllers"]) == {c.name for c in exp.controllers} == {"impc", "dob_mpc", "lqi"}
     for name, m in doc["controllers"].items():
         assert (out / f"{name}.rrd").stat().st_size > 0
         assert (out / f"{name}.npz").is_file()
-        assert m["status"] in ("ok", "diverged")
-        if m["status"] == "diverged":
-            assert m["failure"].startswith("t = ") and name in res.output
-    assert (res.exit_code == 1) == any(m["status"] != "ok" for m in doc["controllers"].values())
+        assert m["status"] == "ok", (name, m.get("failure"))
 
 
 # ----------------------------------------------------------------------------- linearisation

@@ -1,13 +1,13 @@
-"""Every controller that flies the real rig tracks its step and its circle (issue 23, item 4).
+"""Every controller a shipped real-rig scenario lists tracks it (issue 23, item 4).
 
-On ``rig_step`` and ``rig_circle`` (the Feedback 33-220 at its own scale, whole scenarios as
-shipped), each controller designed for the rig: the LQI (no shipped rig scenario lists it yet,
-so it is added here at its defaults) and every entry the scenarios list with
-``nominal = "plant"`` (``impc_plant``, ``dob_mpc_plant``). The paper-form ``impc`` and
-``dob_mpc`` the scenarios also list are designed on eq. (3) and expected to fail on the rig
-(the scenarios' descriptions say so); they are not judged here. Each flies at its defaults
-and at the parameters its rig tune found (``docs/data/tuned_rig.json``, written by
-``python -m tools.rig_tuning``; docs/tuning.md).
+On each shipped experiment on the real rig that closes the loop (``rig_step`` and
+``rig_circle``: the Feedback 33-220 at its own scale, whole scenarios as shipped), every
+``[[controllers]]`` entry it lists: the IMPC and the DOB-MPC designed on the rig's own
+linearisation (``nominal = "plant"``) and the LQI baseline. A rig scenario ships no
+controller that does not fly it (the paper's forms, designed on eq. (3), diverge on the rig:
+the reproduction study's "paper form on the rig" column, docs/reproduction.md). Each flies at
+its defaults and at the parameters its rig tune found (``docs/data/tuned_rig.json``, written
+by ``python -m tools.rig_tuning``; docs/tuning.md), the tune of its controller type.
 
 Per run, against truths that do not come from the controller:
 
@@ -54,41 +54,44 @@ from trms_sim.experiment import build_controller, run_controller
 from trms_sim.trajectory import Trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
-SCENARIOS = ("rig_step", "rig_circle")
 U_LIMIT_V = 2.5
 """The Feedback 33-220's control-voltage range, ±2.5 V (its manual; docs/model.md)."""
 HALF = 0.5
 """A controller tracks when each angle's RMSE is at most this fraction of holding still's."""
 TUNED = rig_tuning.RECORD
-"""The rig tunes' record: ``tunes.<tune>.label`` and ``.parameters``."""
+"""The rig tunes' record: ``tunes.<tune>.controller`` (the type) and ``.parameters``."""
+
+
+def _closes_the_loop_on_the_rig(path: Path) -> bool:
+    exp, _ = load_experiment(path)
+    return exp.plant.model == "trms_rig" and any(c.type != "open_loop" for c in exp.controllers)
+
+
+SCENARIOS = tuple(
+    p.stem for p in sorted((ROOT / "experiments").glob("*.toml")) if _closes_the_loop_on_the_rig(p)
+)
+"""The shipped experiments on the real rig with a controller in the loop."""
 
 
 def _rig_entries(exp_path: Path) -> list[ControllerConfig]:
-    """The scenario's entries designed for the rig, and the LQI when it lists none."""
+    """Every controller entry the scenario lists."""
     exp, _ = load_experiment(exp_path)
-    entries = [
-        cc
-        for cc in exp.controllers
-        if cc.type == "lqi" or dict(cc.parameters or {}).get("nominal") == "plant"
-    ]
-    if not any(cc.type == "lqi" for cc in entries):
-        lqi, _ = load_experiment(exp_path, ['controllers=[{type = "lqi"}]'])
-        entries.insert(0, lqi.controllers[0])
-    return entries
+    return list(exp.controllers)
 
 
-def _tuned() -> dict[str, dict[str, Any]]:
-    """The tuned parameters by controller label (a tune without a feasible trial: None)."""
+def _tuned() -> dict[str, dict[str, Any] | None]:
+    """The rig tunes' parameters by controller type (a tune without a feasible trial: None)."""
     tunes = json.loads(TUNED.read_text())["tunes"].values()
-    return {t["label"]: t["parameters"] for t in tunes}
+    return {t["controller"]: t["parameters"] for t in tunes}
 
 
 def _cases() -> list[tuple[str, str, str]]:
     out = []
+    tuned = _tuned()
     for s in SCENARIOS:
         for cc in _rig_entries(ROOT / "experiments" / f"{s}.toml"):
             out.append((s, cc.name, "defaults"))
-            if cc.name in rig_tuning.TUNES:  # a rig tune's controller: at its tuned values too
+            if cc.type in tuned:  # a rig tune's controller: at its tuned values too
                 out.append((s, cc.name, "tuned"))
     return out
 
@@ -102,8 +105,8 @@ def _run(scenario: str, name: str, weights: str) -> tuple[Experiment, Trajectory
     exp, _ = load_experiment(path)
     cc = next(c for c in _rig_entries(path) if c.name == name)
     if weights == "tuned":
-        params = _tuned().get(name)
-        assert params is not None, f"{name}: no tuned parameters in {TUNED.name}"
+        params = _tuned().get(cc.type)
+        assert params is not None, f"{cc.type}: no tuned parameters in {TUNED.name}"
         cc = cc.model_copy(update={"parameters": dict(params)})
     return exp, run_controller(exp, cc, base_dir=ROOT), cc
 
@@ -118,16 +121,25 @@ def _hold_rmse(exp: Experiment, traj: Trajectory) -> np.ndarray:
     return np.sqrt(np.mean((traj.r - np.asarray(exp.plant.initial_angles_rad)) ** 2, axis=0))
 
 
-def test_the_rig_scenarios_are_judged_on_the_lqi_and_both_plant_designed_mpcs_tuned_too():
+def test_the_rig_scenarios_list_the_lqi_and_both_mpcs_designed_on_the_plant_plainly_labelled():
+    assert set(SCENARIOS) == {"rig_step", "rig_circle"}
     for s in SCENARIOS:
+        entries = _rig_entries(ROOT / "experiments" / f"{s}.toml")
+        assert [cc.name for cc in entries] == ["impc", "dob_mpc", "lqi"], s
+        for cc in entries:
+            # The MPCs in their plant-designed form: the paper's (eq. (3)) does not fly the rig.
+            want = {} if cc.type == "lqi" else {"nominal": "plant"}
+            assert dict(cc.parameters or {}) == want, (s, cc.name, cc.parameters)
         for w in ("defaults", "tuned"):
             names = {n for sc, n, ww in CASES if sc == s and ww == w}
-            assert {"lqi", "impc_plant", "dob_mpc_plant"} <= names, (s, w, names)
+            assert names == {"lqi", "impc", "dob_mpc"}, (s, w, names)
 
 
 @pytest.mark.parametrize(("scenario", "name", "weights"), CASES)
 def test_a_rig_controller_flies_the_whole_scenario_without_diverging(scenario, name, weights, runs):
-    exp, traj, _ = runs(scenario, name, weights)
+    exp, traj, cc = runs(scenario, name, weights)
+    if weights == "tuned":  # the MPCs' tunes are of their plant-designed form too
+        assert cc.type == "lqi" or dict(cc.parameters or {}).get("nominal") == "plant"
     assert traj.status == "ok", traj.failure
     assert traj.n * traj.dt == pytest.approx(exp.run.duration_s, abs=traj.dt)
     assert np.all(np.isfinite(traj.x))

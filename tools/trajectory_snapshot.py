@@ -5,8 +5,9 @@ compute. The regression pins (``tests/pins.py``) hold the paper scenarios' RMSE 
 1e-6; this holds every array of every trajectory, and of more runs: every shipped experiment
 with both of its controllers, and on the step, rig and gust scenarios also a 3 ms compute
 latency and a run length that is not a whole number of chunks; on the noisy-sensor scenario a
-5 ms control period. The rig runs diverge, so the truncation is in it too. Compute times are
-wall clock and left out.
+5 ms control period. The rig scenarios ship controllers that fly the rig; on both the paper's forms of the IMPC and the DOB-MPC (``nominal = "paper"``, eq. (3)) run too (variant
+``paper_form``): they diverge there, so the truncation is in it too. Compute times are wall
+clock and left out.
 
 Run from the repository root, before and after the change::
 
@@ -38,6 +39,8 @@ FIELDS = (
 
 def variants(exp: Experiment) -> dict[str, Experiment]:
     """Return the runs of one experiment: itself, and the variants named in the docstring."""
+    from trms_sim.config import ControllerConfig
+
     out = {"base": exp}
     run = exp.run
     if exp.name in ("paper_step", "rig_step", "gust"):
@@ -45,6 +48,9 @@ def variants(exp: Experiment) -> dict[str, Experiment]:
             update={"run": run.model_copy(update={"latency": 0.003, "duration_s": 3.0})}
         )
         out["short"] = exp.model_copy(update={"run": run.model_copy(update={"duration_s": 1.2345})})
+    if exp.name in ("rig_step", "rig_circle"):
+        paper = [ControllerConfig(type="impc"), ControllerConfig(type="dob_mpc")]
+        out["paper_form"] = exp.model_copy(update={"controllers": paper})
     if exp.name == "noisy_sensors":
         out["p5"] = exp.model_copy(
             update={"run": run.model_copy(update={"control_period_s": 0.005, "duration_s": 3.0})}

@@ -86,8 +86,6 @@ written by the rig tuning; the page falls back to the shipped weights without it
 RIG_CONTROLLERS = ("impc", "dob_mpc", "lqi")
 """The controllers judged on the rig: the plant-mode IMPC and DOB-MPC (the claims' pair) and
 the LQI baseline."""
-RIG_SHIPPED_LABELS = {"impc": "impc_plant", "dob_mpc": "dob_mpc_plant", "lqi": "lqi"}
-"""The ``[[controllers]]`` label of each rig controller in ``experiments/rig_step.toml``."""
 PLANTS = {
     "ideal": ("paper_step", "paper_circle"),
     "rig": ("rig_step", "rig_circle"),
@@ -121,10 +119,10 @@ def _shipped_parameters(ctrl: str) -> tuple[dict[str, Any], str]:
     """Return the rig configs' parameters of a rig controller, and where they are from."""
     path = ROOT / "experiments" / "rig_step.toml"
     data = tomllib.loads(path.read_text())
-    label = RIG_SHIPPED_LABELS[ctrl]
+    # The rig configs list each rig controller once, labelled by its type.
     for c in data.get("controllers", []):
-        if (c.get("label") or c["type"]) == label and c["type"] == ctrl:
-            return dict(c.get("parameters") or {}), f"`{label}` of `experiments/rig_step.toml`"
+        if (c.get("label") or c["type"]) == ctrl and c["type"] == ctrl:
+            return dict(c.get("parameters") or {}), f"`{ctrl}` of `experiments/rig_step.toml`"
     # Not in the rig configs: the registry defaults (`trms list`).
     return ({"nominal": "plant"} if ctrl != "lqi" else {}), f"the `{ctrl}` registry defaults"
 
