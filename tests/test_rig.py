@@ -645,13 +645,14 @@ def test_trms_run_on_a_rig_scenario_flies_every_controller_and_writes_their_outp
     # Every controller a rig scenario ships flies it (issue 23; tests/test_rig_flight.py judges
     # the whole runs): the command exits 0 and writes each one's outputs. The first 10 s (the
     # pitch step up; a sixth of the circle) keep it cheap.
-    res = runner.invoke(app, ["run", str(EXPERIMENTS / f"{scenario}.toml"), "--out",
-                              str(tmp_path), "--quiet", "--set", "run.duration_s=10.0"])  # fmt: skip
+    args = ["run", str(EXPERIMENTS / f"{scenario}.toml"), "--out", str(tmp_path), "--quiet"]
+    res = runner.invoke(app, [*args, "--set", "run.duration_s=10.0"])
     assert res.exit_code == 0, res.output
     out = tmp_path / scenario
     doc = json.loads((out / "metrics.json").read_text())
     exp, _ = load_experiment(EXPERIMENTS / f"{scenario}.toml")
-    assert set(doc["controllers"]) == {c.name for c in exp.controllers} == {"impc", "dob_mpc", "lqi"}
+    names = {c.name for c in exp.controllers}
+    assert set(doc["controllers"]) == names == {"impc", "dob_mpc", "lqi"}
     for name, m in doc["controllers"].items():
         assert (out / f"{name}.rrd").stat().st_size > 0
         assert (out / f"{name}.npz").is_file()

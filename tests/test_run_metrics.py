@@ -63,3 +63,57 @@ def test_a_controller_that_updates_at_every_call_keeps_the_loops_period_as_its_d
     assert m["deadline_s"] == pytest.approx(traj.control_period_s, rel=1e-12)
     ct = traj.compute_time_s[np.isfinite(traj.compute_time_s)]
     assert m["deadline_misses"] == int(np.sum(ct > traj.control_period_s))
+
+
+def _paper_run(tmp_path, duration_s: float = 0.05):
+    exp = parse_experiment(
+        {"run": {"duration_s": duration_s}, "controllers": [{"type": "open_loop"}]}
+    )
+    traj = run_controller(exp, exp.controllers[0], base_dir=tmp_path)
+    assert traj.status == "ok", traj.failure
+    return traj
+
+
+def _figure_inputs(tmp_path, traj) -> tuple[list[str], set[float]]:
+    """Draw a saved and reloaded run's tracking figure; return its u labels and limit lines."""
+    from trms_sim.figures.runs import RunSet, tracking_figure
+    from trms_sim.trajectory import Trajectory
+
+    traj.save(tmp_path / "open_loop.npz")
+    back = Trajectory.load(tmp_path / "open_loop.npz")
+    fig = tracking_figure(RunSet("run", tmp_path, {"open_loop": back}))
+    u_axes = fig.axes[1:4:2]  # x1, u1, x2, u2
+    limits = {
+        float(ln.get_ydata()[0]) for ax in u_axes for ln in ax.lines if ln.get_gid() == "limit"
+    }
+    return [ax.get_ylabel() for ax in u_axes], limits
+
+
+def test_a_rig_runs_input_is_in_volts_in_its_metrics_units_and_its_figures_limits(tmp_path):
+    from trms_sim.metrics import input_unit, metric_units
+
+    sched = {"times_s": [0.0], "values": [[1.0, -1.0]]}
+    traj = _rig_run(tmp_path, {"type": "open_loop", "parameters": sched}, duration_s=0.05)
+    assert input_unit(traj) == "V"
+    m = metrics(traj, np.full(2, -15.0), np.full(2, 15.0))
+    assert m["input_unit"] == "V"
+    units = metric_units(m["input_unit"])
+    assert units["control_energy"] == "V²·s" and units["total_variation"] == "V"
+    # 1 V held for the 50 steps of 1 ms: ∫u² dt = 0.05 V²·s on each input.
+    assert m["control_energy"]["u1"] == pytest.approx(0.05, rel=1e-12)
+    labels, limits = _figure_inputs(tmp_path, traj)
+    # The rig's ±2.5 V control voltages (its manual), not the paper's ±15 N.
+    assert labels == ["$u_1$ [V]", "$u_2$ [V]"] and limits == {-2.5, 2.5}
+
+
+def test_a_paper_plant_runs_input_stays_in_newtons_with_the_papers_15_newton_limits(tmp_path):
+    from trms_sim.metrics import METRIC_UNITS, input_unit, metric_units
+
+    traj = _paper_run(tmp_path)
+    assert input_unit(traj) == "N"
+    assert metric_units("N") == METRIC_UNITS and METRIC_UNITS["control_energy"] == "N²·s"
+    labels, limits = _figure_inputs(tmp_path, traj)
+    assert labels == ["$u_1$ [N]", "$u_2$ [N]"] and limits == {TABLE1.u_min, TABLE1.u_max} == {
+        -15.0,
+        15.0,
+    }

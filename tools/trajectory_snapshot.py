@@ -5,7 +5,8 @@ compute. The regression pins (``tests/pins.py``) hold the paper scenarios' RMSE 
 1e-6; this holds every array of every trajectory, and of more runs: every shipped experiment
 with both of its controllers, and on the step, rig and gust scenarios also a 3 ms compute
 latency and a run length that is not a whole number of chunks; on the noisy-sensor scenario a
-5 ms control period. The rig scenarios ship controllers that fly the rig; on both the paper's forms of the IMPC and the DOB-MPC (``nominal = "paper"``, eq. (3)) run too (variant
+5 ms control period. The rig scenarios ship controllers that fly the rig; on both, the
+paper's forms of the IMPC and the DOB-MPC (``nominal = "paper"``, eq. (3)) run too (variant
 ``paper_form``): they diverge there, so the truncation is in it too. Compute times are wall
 clock and left out.
 

@@ -19,6 +19,8 @@ __all__ = [
     "compute_metrics",
     "metrics",
     "METRIC_UNITS",
+    "metric_units",
+    "input_unit",
 ]
 
 METRIC_UNITS: dict[str, str] = {
@@ -41,8 +43,33 @@ METRIC_UNITS: dict[str, str] = {
     "control_steps": "1",
     "solver_fallbacks": "1",
 }
-"""The unit of each metric of :func:`metrics`, by its group (``rmse`` for ``rmse.x1``); the
-exported tables carry them (:mod:`trms_sim.tables`)."""
+"""The unit of each metric of :func:`metrics`, by its group (``rmse`` for ``rmse.x1``), for a
+plant whose input is a thrust [N] (the paper's); :func:`metric_units` gives them for any input
+unit (V on the rig). The exported tables carry them (:mod:`trms_sim.tables`)."""
+
+_INPUT_METRICS = {"control_energy": "{}²·s", "total_variation": "{}"}
+"""The metrics whose unit is the input's: their unit with ``{}`` for the input's."""
+
+
+def metric_units(input_unit: str = "N") -> dict[str, str]:
+    """Return :data:`METRIC_UNITS` for a plant whose input u is in ``input_unit``.
+
+    ``control_energy`` is in (input unit)²·s and ``total_variation`` in the input unit:
+    V²·s and V on the rig driven by its control voltages, N²·s and N on the paper's plant.
+    """
+    out = dict(METRIC_UNITS)
+    out.update({k: f.format(input_unit) for k, f in _INPUT_METRICS.items()})
+    return out
+
+
+def input_unit(traj: Trajectory) -> str:
+    """Return the unit of the run's input u, ``"V"`` or ``"N"`` (``meta["input_unit"]``).
+
+    A trajectory saved before runs recorded it is taken as the paper's thrust input, N.
+    """
+    meta = traj.meta if isinstance(traj.meta, dict) else {}
+    return str(meta.get("input_unit") or "N")
+
 
 OUTPUTS = ("x1", "x2")
 INPUTS = ("u1", "u2")
@@ -133,7 +160,9 @@ def step_metrics(traj: Trajectory, band: float = 0.02) -> dict[str, dict[str, An
 def input_metrics(
     traj: Trajectory, u_min: np.ndarray, u_max: np.ndarray, tol: float = 1e-9
 ) -> dict[str, dict[str, float]]:
-    """Return control energy ∫u² dt [N²·s], total variation Σ|Δu| [N], saturation fraction.
+    """Return control energy ∫u² dt [u²·s], total variation Σ|Δu| [u], saturation fraction.
+
+    In the plant's input unit u (:func:`input_unit`: N on the paper's plant, V on the rig).
 
     The saturation fraction is the share of physics steps at which the command reached a
     limit (within ``tol``).
@@ -198,12 +227,15 @@ def metrics(traj: Trajectory, u_min: np.ndarray, u_max: np.ndarray) -> dict[str,
 
     Saturation is judged against the plant's own input range when the run recorded it
     (``meta["input_limits"]``, every engine run: ±2.5 V on the rig); ``u_min``, ``u_max`` [N]
-    are the fallback for a trajectory saved without it.
+    are the fallback for a trajectory saved without it. ``input_unit`` names the unit of u
+    (:func:`input_unit`), that of ``control_energy`` and ``total_variation``
+    (:func:`metric_units`).
     """
     lim = traj.meta.get("input_limits")
     if lim is not None:
         u_min, u_max = np.asarray(lim[0], dtype=float), np.asarray(lim[1], dtype=float)
     out: dict[str, Any] = {"status": traj.status, "failure": traj.failure}
+    out["input_unit"] = input_unit(traj)
     if traj.meta.get("traceback"):  # a controller that raised: where, kept with the result
         out["traceback"] = traj.meta["traceback"]
     out["duration_s"] = float(traj.n * traj.dt)

@@ -415,6 +415,15 @@ class Plant:
         """Physics timestep [s] (fixed at construction)."""
         return self._h
 
+    @property
+    def input_unit(self) -> str:
+        """The unit of the plant's input u (and of :attr:`ctrl_low`, :attr:`ctrl_high`).
+
+        ``"V"`` on a rig driven by its control voltages (``[plant.rig] input = "voltage"``),
+        ``"N"`` (thrust commands) otherwise: the paper's plant, a rig driven in thrust.
+        """
+        return "V" if self.rig is not None and self.rig.voltage_input else "N"
+
     def physical_params(self) -> TRMSParams:
         """Return the plant's actual parameters (Table 1 with the mismatch applied).
 

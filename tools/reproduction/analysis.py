@@ -52,7 +52,7 @@ def reference_jumps(tr: Trajectory, jump_rad: float = JUMP_RAD) -> list[float]:
 
 
 def rms_du(tr: Trajectory) -> list[float]:
-    """Return the RMS of the input change per physics step, (u1, u2) [N]: input chatter."""
+    """Return the RMS of the input change per physics step, (u1, u2) [N, V on the rig]: chatter."""
     if tr.n < 2:
         return [float("nan"), float("nan")]
     return [float(np.sqrt(np.mean(np.diff(tr.u_applied[:, i]) ** 2))) for i in range(2)]
@@ -209,12 +209,14 @@ def segment_stats(
     ``iae`` over the segment [rad·s], ``iae_per_rad`` = iae/|step| [s], ``overshoot`` [%],
     ``settled_error`` (mean r − x over the segment's last ``settled_tail_s``) [rad],
     ``saturated_ms``: time the input of the same axis (u1 for x1, u2 for x2) spent at a
-    limit during the segment [ms].
+    limit during the segment [ms] (the run's own limits: ±15 N on the paper's plant, ±2.5 V
+    on the rig).
     """
-    from trms_sim.params import TABLE1
+    from trms_sim.figures.runs import input_range
 
+    (lo, hi), _ = input_range(tr)
     u = tr.u_cmd[:, axis]
-    at_limit = (u >= TABLE1.u_max - 1e-9) | (u <= TABLE1.u_min + 1e-9)
+    at_limit = (u >= hi[axis] - 1e-9) | (u <= lo[axis] + 1e-9)
     r, x = tr.r[:, axis], tr.x[:, axis]
     jumps = np.flatnonzero(np.abs(np.diff(r)) > JUMP_RAD) + 1
     bounds = list(jumps) + [len(r)]

@@ -55,6 +55,7 @@ from tools.reproduction.rules import (
     tracks,
 )
 from trms_sim.figures.runs import display_name
+from trms_sim.metrics import input_unit
 from trms_sim.trajectory import Trajectory
 
 COMMAND = "python -m tools.reproduction"
@@ -308,6 +309,7 @@ def _rules_text() -> str:
 def _metric_rows(sr: ScenarioResult, labels: Sequence[str]) -> list[list[str]]:  # noqa: C901 - predates the complexity rules; to split (issue 24)
     ms = [sr.metrics[k] for k in labels]
     win = [sr.windowed[k] for k in labels]
+    unit = input_unit(sr.traj(labels[0]))  # one scenario, one plant: N, or V on the rig
     ds = [sr.dstats.get(k) for k in labels]
     steps = any(m.get("overshoot_percent", {}).get("x1") is not None for m in ms)
     rows: list[list[str]] = [["status", *[m["status"] for m in ms]]]
@@ -343,7 +345,7 @@ def _metric_rows(sr: ScenarioResult, labels: Sequence[str]) -> list[list[str]]: 
             [f"saturated {u} [% of steps]", *[_pct(m["saturation_fraction"][u]) for m in ms]]
         )
     for u in ("u1", "u2"):
-        rows.append([f"control energy {u} [N²·s]", *[_g(m["control_energy"][u]) for m in ms]])
+        rows.append([f"control energy {u} [{unit}²·s]", *[_g(m["control_energy"][u]) for m in ms]])
     for i in (1, 2):
         rows.append(
             [
@@ -360,7 +362,7 @@ def _metric_rows(sr: ScenarioResult, labels: Sequence[str]) -> list[list[str]]: 
         )
     du = [rms_du(sr.traj(k)) for k in labels]
     for i in (0, 1):
-        rows.append([f"rms Δu{i + 1} per step [N]", *[_g(d[i], "{:.3g}") for d in du]])
+        rows.append([f"rms Δu{i + 1} per step [{unit}]", *[_g(d[i], "{:.3g}") for d in du]])
     for a in AXES:
         rows.append(
             [
@@ -988,9 +990,8 @@ def _rig_figures(study: Mapping[str, Any], figs: Figures, fig: Callable[[str, st
                 "### The real rig: the controllers that fly it",
                 "",
                 "The runs behind the rig's plant-mode verdicts, with the LQI beside them. Inputs "
-                "are the control voltages [V] (the units in the rows' names are the paper "
-                "plant's); the d rows are the DOB-MPC's estimate against its own model's truth "
-                "(`design_disturbance`).",
+                "are the control voltages [V]; the d rows are the DOB-MPC's estimate against "
+                "its own model's truth (`design_disturbance`).",
                 "",
             ]
         for sr in pair:

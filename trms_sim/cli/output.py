@@ -121,8 +121,8 @@ METRIC_ROWS: tuple[tuple[str, str | None, str | None, str], ...] = (
     ("overshoot x2 [%]", "overshoot_percent", "x2", "{:.3g}"),
     ("settling 2% x1 [s]", "settling_time_2pct_s", "x1", "{:.3g}"),
     ("settling 2% x2 [s]", "settling_time_2pct_s", "x2", "{:.3g}"),
-    ("energy u1 [N²s]", "control_energy", "u1", "{:.4g}"),
-    ("energy u2 [N²s]", "control_energy", "u2", "{:.4g}"),
+    ("energy u1 [{u}²s]", "control_energy", "u1", "{:.4g}"),
+    ("energy u2 [{u}²s]", "control_energy", "u2", "{:.4g}"),
     ("saturated u1", "saturation_fraction", "u1", "{:.1%}"),
     ("saturated u2", "saturation_fraction", "u2", "{:.1%}"),
     ("d RMSE d1 [rad/s²]", "d_rmse", "d1", "{:.4g}"),
@@ -132,12 +132,15 @@ METRIC_ROWS: tuple[tuple[str, str | None, str | None, str], ...] = (
     ("compute max [µs]", "compute_time_s", "max", "µs"),
     ("deadline misses", "deadline_misses", None, "{}"),
 )
-"""The metrics table's rows: (label with unit, metrics group, key in it, cell format)."""
+"""The metrics table's rows: (label with unit, metrics group, key in it, cell format); ``{u}``
+in a label is the plant's input unit (N, V on the rig)."""
 
 
 def print_metrics_table(doc: Mapping[str, Any]) -> None:
     """Print a metrics document as a comparison table, one column per controller."""
     ctrls = doc["controllers"]
+    # One experiment, one plant: every run's input is in the same unit (N if none says).
+    unit = next((m["input_unit"] for m in ctrls.values() if m.get("input_unit")), "N")
     t = Table(title=escape(f"{doc['experiment']}"), title_justify="left")
     t.add_column("metric", no_wrap=True)
     for name in ctrls:
@@ -157,7 +160,7 @@ def print_metrics_table(doc: Mapping[str, Any]) -> None:
             else:
                 cells.append(str(v))
         # Cells are markup: escape, or "[rad]" would be read as a tag and vanish.
-        t.add_row(escape(label), *(escape(c) for c in cells))
+        t.add_row(escape(label.format(u=unit)), *(escape(c) for c in cells))
     console.print(t)
 
 

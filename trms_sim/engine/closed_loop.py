@@ -527,13 +527,16 @@ def run_facts(plant: Plant, controller: Controller | None) -> dict[str, Any]:
     """Return what the metrics must judge the run against, stored in the trajectory's meta.
 
     ``input_limits``: the plant's own input range ((u1_low, u2_low), (u1_high, u2_high)) [N or
-    V], so that saturation is counted against ±2.5 V on the rig, not the paper's ±15 N.
+    V], so that saturation is counted against ±2.5 V on the rig, not the paper's ±15 N;
+    ``input_unit``: the unit of u, ``"V"`` or ``"N"`` (:attr:`Plant.input_unit`), which the
+    metrics' units, the figures' labels and their limit lines follow.
     ``controller_update_period_s``: the controller's own update period [s] when it updates
     slower than the loop calls it (it holds its input in between), so that its deadline is
     that period, not the loop's.
     """
     facts: dict[str, Any] = {
-        "input_limits": [[float(v) for v in plant.ctrl_low], [float(v) for v in plant.ctrl_high]]
+        "input_limits": [[float(v) for v in plant.ctrl_low], [float(v) for v in plant.ctrl_high]],
+        "input_unit": plant.input_unit,
     }
     period = getattr(controller, "update_period_s", None)
     if period is not None:

@@ -33,6 +33,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from trms_sim.errors import BadInputError
+from trms_sim.metrics import input_unit
 from trms_sim.params import TABLE1
 from trms_sim.trajectory import Trajectory
 
@@ -340,6 +341,22 @@ def _new_figure(panels: int, height: float) -> tuple[Figure, list[Axes]]:
     return fig, axes
 
 
+def input_range(tr: Trajectory) -> tuple[tuple[tuple[float, float], tuple[float, float]], str]:
+    """Return a run's input limits ((u1_low, u2_low), (u1_high, u2_high)) and their unit.
+
+    From the run's record (``meta["input_limits"]``, ``meta["input_unit"]``: ±2.5 V on the rig
+    driven by its voltages); a trajectory saved without them is the paper's, ±15 N (Table 1).
+    """
+    meta = tr.meta if isinstance(tr.meta, dict) else {}
+    lim = meta.get("input_limits")
+    if lim is None:
+        lo, hi = float(TABLE1.u_min), float(TABLE1.u_max)
+        return ((lo, lo), (hi, hi)), "N"
+    low = (float(lim[0][0]), float(lim[0][1]))
+    high = (float(lim[1][0]), float(lim[1][1]))
+    return (low, high), input_unit(tr)
+
+
 def tracking_figure(
     run: RunSet,
     controllers: Sequence[str] | None = None,
@@ -357,14 +374,16 @@ def tracking_figure(
     Returns:
         The figure. Its lines carry gids: ``reference/x1``, ``<label>/x1``, ``<label>/u1``,
         ``reference/x2``, ``<label>/x2``, ``<label>/u2``, ``limit`` (±u_max), and
-        ``<label>/failure`` for a diverged run. Angles in rad, thrusts in N, time in s; the
-        plotted u is the input the rotors got (``u_applied``).
+        ``<label>/failure`` for a diverged run. Angles in rad, time in s; the plotted u is
+        the input the rotors got (``u_applied``), in the plant's own unit with its own limits
+        (:func:`input_range`: ±15 N on the paper's plant, ±2.5 V on the rig).
     """
     trajs = _select(run, controllers)
     fig, axes = _new_figure(4, 9.0)
     # The reference is the same for every controller of a folder; take it from the longest
     # run so a diverged one does not cut it short.
     ref = max(trajs.values(), key=lambda tr: tr.n)
+    lims, unit = input_range(ref)
     for axis in range(2):
         ax_x, ax_u = axes[2 * axis], axes[2 * axis + 1]
         ax_x.plot(
@@ -392,11 +411,14 @@ def tracking_figure(
                 gid=f"{label}/u{axis + 1}",
                 label=name,
             )
-        for lim in (TABLE1.u_min, TABLE1.u_max):
-            ax_u.axhline(lim, color="0.5", ls="-.", lw=0.7, gid="limit")
+        lo, hi = lims[0][axis], lims[1][axis]
+        if np.isfinite(lo) and np.isfinite(hi):  # a plant without saturation has none to draw
+            for lim in (lo, hi):
+                ax_u.axhline(lim, color="0.5", ls="-.", lw=0.7, gid="limit")
+            margin = 0.05 * (hi - lo)  # 10 % of each half-range, as ±16.5 N about ±15 N
+            ax_u.set_ylim(lo - margin, hi + margin)
         ax_x.set_ylabel(f"$x_{axis + 1}$ [rad]")
-        ax_u.set_ylabel(f"$u_{axis + 1}$ [N]")
-        ax_u.set_ylim(TABLE1.u_min * 1.1, TABLE1.u_max * 1.1)
+        ax_u.set_ylabel(f"$u_{axis + 1}$ [{unit}]")
     _mark_failures(axes, trajs)
     axes[-1].set_xlabel("$t$ [s]")
     for ax in (axes[0], axes[2]):
