@@ -7,9 +7,10 @@ issue 23 asks for each rig controller's compute per update at its own control pe
 
 The controllers are those of the shipped rig scenarios (``rig_step``, ``rig_circle``) that are
 designed on the running plant: every ``lqi`` (one at its defaults when the scenario lists
-none) and every controller with ``nominal = "plant"`` (``impc_plant``, ``dob_mpc_plant``).
-The paper-form controllers of those files are left out: they are not designed for the rig and
-diverge on it, so they have no run of the scenario's length to compare.
+none) and every controller with ``nominal = "plant"``; the shipped files list exactly these
+(``impc``, ``dob_mpc``, ``lqi``). A paper-form controller a modified file lists would be left
+out: it is not designed for the rig and diverges on it, so it has no run of the scenario's
+length to compare.
 
 Each controller flies the scenario twice per repeat, back to back: on ``trms_rig`` as the file
 says, and on ``trms`` with the same references, initial state, length and controller entry

@@ -135,7 +135,7 @@ def test_key_numbers(quick):
     # The real rig: each rig controller on trms_rig and on trms, its updates at its own period
     # (one per period over the quick scenario's 1 s, the first call included).
     rig = doc["rig"]["scenarios"]["rig_step"]
-    assert {"lqi", "impc_plant", "dob_mpc_plant"} <= set(rig["controllers"])
+    assert set(rig["controllers"]) == {"lqi", "impc", "dob_mpc"}  # the shipped rig_step's
     for c in rig["controllers"].values():
         u, period = c["trms_rig"]["updates"], c["trms_rig"]["control_period_s"]
         assert period > 1e-3 and abs(u["n"] - rig["simulated_s"] / period) <= 1

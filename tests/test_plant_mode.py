@@ -150,3 +150,33 @@ def test_a_held_call_of_the_plant_designed_impc_reports_the_last_updates_signals
     assert after["cost"] == pytest.approx(
         ctrl.qp.cost(ctrl.solver.solution(), ctrl.theta), rel=1e-9
     )
+
+
+def test_the_plant_designed_impcs_input_chatter_on_the_rig_is_its_encoders_noise():
+    # docs/impc.md, "The input's chatter on the rig": the first 8 s of the rig step (the
+    # pitch step up at 2 s) with the 2048-count encoders, without quantisation, and with
+    # Gaussian noise of the quantisation's std instead (tools/impc_chatter.py runs them whole).
+    from tools import impc_chatter
+
+    runs = {name: (params, over) for name, params, over in impc_chatter.variants()}
+    names = (
+        "defaults (R = 1 V⁻²)",
+        "defaults, encoders not quantised",
+        "defaults, Gaussian noise of the quantisation's std instead",
+    )
+    stats = []
+    for name in names:
+        _, traj, every = impc_chatter.run(*runs[name], duration_s=8.0)
+        assert traj.status == "ok", (name, traj.failure)
+        stats.append(impc_chatter.input_statistics(traj.u_applied, every, traj.dt))
+    quantised, ideal, gaussian = stats
+    # Without the noise the chatter goes: a third of the total variation or less, and the
+    # median update moves the input by under a millivolt (with the noise: by volts).
+    assert np.all(quantised["tv_per_s"] > 3.0 * ideal["tv_per_s"]), (quantised, ideal)
+    assert np.all(ideal["median_du"] < 1e-3) and np.all(quantised["median_du"] > 0.5)
+    # Noise of the same size, without the staircase, brings it back (within a factor 1.5).
+    ratio = gaussian["tv_per_s"] / quantised["tv_per_s"]
+    assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), ratio
+    # Consecutive increments reverse about as often as white noise's differences do (2/3, of
+    # differences of independent samples), not always (a period-2 limit cycle).
+    assert np.all(np.abs(quantised["reversals"] - 2 / 3) < 0.1), quantised["reversals"]
