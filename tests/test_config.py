@@ -41,6 +41,9 @@ def test_every_shipped_experiment_validates(path):
     types = {c.type for c in exp.controllers}
     if exp.plant.model == "trms_rig" and types != {"open_loop"}:
         assert types == {"impc", "dob_mpc", "lqi"}
+        # Only controllers that fly the rig: the MPCs designed on it, not on eq. (3).
+        for c in exp.controllers:
+            assert c.type == "lqi" or c.parameters.get("nominal") == "plant", c
     else:
         assert types in ({"impc", "dob_mpc"}, {"open_loop"})
     # The resolved config round-trips through TOML to the same experiment.

@@ -46,6 +46,8 @@ NOT_REGENERATED = {
     "estimator-accuracy": "a closed-loop rig run and three filter replays, the UKF's the "
     "slowest (python -m tools.estimator_study); tests/test_estimators.py asserts its bounds",
     "estimator-cost": "benchmark timings (python -m benchmarks.estimators), wall clock",
+    "impc-rig-chatter": "eight whole rig-step runs of the IMPC, one with a 300-step horizon "
+    "(python -m tools.impc_chatter); tests/test_plant_mode.py asserts the mechanism on 8 s",
 }
 """Blocks not regenerated in the test, and why."""
 

@@ -22,11 +22,15 @@ import math
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from tools.docgen import markdown_table, replace_block
+
+if TYPE_CHECKING:
+    from trms_sim.config import Experiment
+    from trms_sim.trajectory import Trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = "rig_step"
@@ -90,8 +94,14 @@ def input_statistics(u: np.ndarray, every: int, dt: float) -> dict[str, np.ndarr
     }
 
 
-def run(params: Mapping[str, Any], overrides: Sequence[str], duration_s: float | None = None):
-    """Run the IMPC with ``params`` on the rig step; return (experiment, trajectory, every)."""
+def run(
+    params: Mapping[str, Any], overrides: Sequence[str], duration_s: float | None = None
+) -> tuple[Experiment, Trajectory, int]:
+    """Run the IMPC with ``params`` on the rig step [``duration_s`` s; None: the file's].
+
+    Returns:
+        (experiment, trajectory, physics steps per controller update).
+    """
     from trms_sim.config import ControllerConfig, load_experiment
     from trms_sim.experiment import run_controller
 
