@@ -134,8 +134,9 @@ def table() -> str:
         print(name, rows[-1][1:], flush=True)
     return (
         markdown_table(head, rows)
-        + f"\n\n`{SCENARIO}`, whole (40 s); updates every 50 ms. The Gaussian noise has the "
-        f"quantisation's std, 2π/2048/√12 = {ENCODER_STD_RAD * 1e3:.3f} mrad."
+        + f"\n\n`{SCENARIO}`, whole (40 s); updates every 50 ms (the last row: 10 ms). The "
+        "Gaussian noise has the quantisation's std, 2π/2048/√12 = "
+        f"{ENCODER_STD_RAD * 1e3:.3f} mrad."
     )
 
 
