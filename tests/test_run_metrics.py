@@ -104,6 +104,12 @@ def test_a_rig_runs_input_is_in_volts_in_its_metrics_units_and_its_figures_limit
     labels, limits = _figure_inputs(tmp_path, traj)
     # The rig's ±2.5 V control voltages (its manual), not the paper's ±15 N.
     assert labels == ["$u_1$ [V]", "$u_2$ [V]"] and limits == {-2.5, 2.5}
+    # The exported tables name the inputs in volts too.
+    from trms_sim.export import physics_columns
+
+    cols = physics_columns(traj)
+    assert {"u1_cmd_V", "u2_applied_V"} <= set(cols) and "u1_cmd_N" not in cols
+    np.testing.assert_array_equal(cols["u1_applied_V"], traj.u_applied[:, 0])
 
 
 def test_a_paper_plant_runs_input_stays_in_newtons_with_the_papers_15_newton_limits(tmp_path):
@@ -112,6 +118,9 @@ def test_a_paper_plant_runs_input_stays_in_newtons_with_the_papers_15_newton_lim
     traj = _paper_run(tmp_path)
     assert input_unit(traj) == "N"
     assert metric_units("N") == METRIC_UNITS and METRIC_UNITS["control_energy"] == "N²·s"
+    from trms_sim.export import physics_columns
+
+    assert {"u1_cmd_N", "u2_applied_N"} <= set(physics_columns(traj))
     labels, limits = _figure_inputs(tmp_path, traj)
     assert labels == ["$u_1$ [N]", "$u_2$ [N]"] and limits == {TABLE1.u_min, TABLE1.u_max} == {
         -15.0,

@@ -3,9 +3,10 @@
 Two tables per trajectory, because a run has two clocks (:class:`~trms_sim.trajectory.Trajectory`):
 
 * physics rate, one row per physics step: ``t_s``, the true state ``x1_rad`` ... ``x4_rad_s``,
-  the reference ``r1_rad``, ``r2_rad``, the inputs ``u1_cmd_N``, ``u1_applied_N`` (and u2),
-  the delivered thrusts ``F1_N``, ``F2_N``, the true lumped disturbance ``d1_true_rad_s2``,
-  ``d2_true_rad_s2`` and the external torques ``tau1_ext_Nm``, ``tau2_ext_Nm``;
+  the reference ``r1_rad``, ``r2_rad``, the inputs ``u1_cmd_N``, ``u1_applied_N`` (and u2;
+  ``_V`` on the rig driven by its control voltages), the delivered thrusts ``F1_N``,
+  ``F2_N``, the true lumped disturbance ``d1_true_rad_s2``, ``d2_true_rad_s2`` and the
+  external torques ``tau1_ext_Nm``, ``tau2_ext_Nm``;
 * control rate, one row per controller call: ``t_s``, ``step`` (its physics step), the
   measurement ``y_x1_rad`` ... ``y_F2_N``, ``compute_time_s``, and the controller's telemetry,
   each named after its declared field with ``/`` as ``_`` and its unit
@@ -138,10 +139,11 @@ def _physics_series(traj: Trajectory) -> Series:
     cols: Series = [("t_s", "s", np.asarray(traj.t, dtype=float))]
     for i, unit in enumerate(_STATE_UNITS):
         cols.append((_name(f"x{i + 1}", unit), unit, traj.x[:, i]))
+    u_unit = traj.input_unit  # N, or V on the rig driven by its control voltages
     groups = (
         ("r{}_rad", "rad", traj.r),
-        ("u{}_cmd_N", "N", traj.u_cmd),
-        ("u{}_applied_N", "N", traj.u_applied),
+        (f"u{{}}_cmd_{unit_suffix(u_unit)}", u_unit, traj.u_cmd),
+        (f"u{{}}_applied_{unit_suffix(u_unit)}", u_unit, traj.u_applied),
         ("F{}_N", "N", traj.thrust),
         ("d{}_true_rad_s2", "rad/s²", traj.d_true),
         ("tau{}_ext_Nm", "N·m", traj.tau_ext),

@@ -65,10 +65,10 @@ def metric_units(input_unit: str = "N") -> dict[str, str]:
 def input_unit(traj: Trajectory) -> str:
     """Return the unit of the run's input u, ``"V"`` or ``"N"`` (``meta["input_unit"]``).
 
-    A trajectory saved before runs recorded it is taken as the paper's thrust input, N.
+    A trajectory saved before runs recorded it is taken as the paper's thrust input, N
+    (:attr:`Trajectory.input_unit`).
     """
-    meta = traj.meta if isinstance(traj.meta, dict) else {}
-    return str(meta.get("input_unit") or "N")
+    return traj.input_unit
 
 
 OUTPUTS = ("x1", "x2")

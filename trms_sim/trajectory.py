@@ -159,6 +159,16 @@ class Trajectory:
         return times
 
     @property
+    def input_unit(self) -> str:
+        """The unit of the input u, ``"V"`` or ``"N"`` (``meta["input_unit"]``, every run).
+
+        ``V`` on the rig driven by its control voltages, ``N`` (thrusts) otherwise; a
+        trajectory saved before runs recorded it is taken as the paper's thrust input, N.
+        """
+        meta = self.meta if isinstance(self.meta, dict) else {}
+        return str(meta.get("input_unit") or "N")
+
+    @property
     def telemetry_units(self) -> dict[str, str]:
         """Declared unit of each telemetry name."""
         return {f.name: f.unit for f in self.telemetry_fields}
