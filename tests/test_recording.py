@@ -17,6 +17,7 @@ import pytest
 from tests.support.waiting import HANG_S
 from trms_sim import recording as rc
 from trms_sim.controller import TelemetryField
+from trms_sim.recording.blueprint import styles
 from trms_sim.trajectory import Trajectory
 
 DT = 1e-3
@@ -187,6 +188,22 @@ def test_the_default_blueprint_is_in_the_file_with_the_paper_panels(tmp_path: Pa
         assert views[name]["class"] == "TimeSeries"
         assert paths <= set(views[name]["contents"]), name
     assert views["Rig"]["class"] == "3D"
+
+
+def test_a_voltage_driven_run_names_its_input_views_and_series_in_volts(tmp_path: Path) -> None:
+    # The rig driven by its control voltages records u in V (meta["input_unit"], written by
+    # the loop from Plant.input_unit): its u panels and legends must not say N.
+    traj = make_traj()
+    traj.meta = {**traj.meta, "input_unit": "V"}
+    path = tmp_path / "run.rrd"
+    record(path, traj)
+    views = {v["name"] for v in rc.read_contents(path).blueprint}
+    assert {"u1 [V]", "u2 [V]", rc.prediction_view_name("u1", "V")} <= views
+    assert not {"u1 [N]", "u2 [N]"} & views
+    legend = styles((), x_hat=False, d_hat=False, rotors=True, input_unit="V")
+    assert legend["input/applied/u1"][0] == "u1 applied [V]"
+    # The thrust a rotor delivers stays a force whatever drives it.
+    assert legend["input/thrust/F1"][0] == "F1 [N]"
 
 
 def test_provenance_config_seed_version_and_outcome_are_stored(tmp_path: Path) -> None:

@@ -41,9 +41,13 @@ Series = tuple[str, str, str]
 
 
 def styles(
-    extra: Sequence[Series], *, x_hat: bool, d_hat: bool, rotors: bool
+    extra: Sequence[Series], *, x_hat: bool, d_hat: bool, rotors: bool, input_unit: str = "N"
 ) -> dict[str, tuple[str, tuple[int, int, int]]]:
-    """Entity path -> (legend name with unit, colour) for every scalar entity of a recording."""
+    """Entity path -> (legend name with unit, colour) for every scalar entity of a recording.
+
+    ``input_unit`` is the plant's own input unit (``Trajectory.input_unit``): "V" on the rig
+    driven by its control voltages, "N" (thrust) on the paper's plant.
+    """
     st: dict[str, tuple[str, tuple[int, int, int]]] = {}
     units = ("rad", "rad", "rad/s", "rad/s")
     for i, col in enumerate((BLUE, RED, BLUE, RED)):
@@ -52,8 +56,8 @@ def styles(
             st[X_HAT_ENTITIES[i]] = (series_name(f"x̂{i + 1}", units[i]), ORANGE)
     for i in range(2):
         st[f"reference/r{i + 1}"] = (series_name(f"r{i + 1}", "rad"), GREY)
-        st[f"input/commanded/u{i + 1}"] = (series_name(f"u{i + 1} commanded", "N"), GREY)
-        st[f"input/applied/u{i + 1}"] = (series_name(f"u{i + 1} applied", "N"), GREEN)
+        st[f"input/commanded/u{i + 1}"] = (series_name(f"u{i + 1} commanded", input_unit), GREY)
+        st[f"input/applied/u{i + 1}"] = (series_name(f"u{i + 1} applied", input_unit), GREEN)
         st[f"input/thrust/F{i + 1}"] = (series_name(f"F{i + 1}", "N"), PURPLE)
         st[f"disturbance/true/d{i + 1}"] = (series_name(f"d{i + 1} true", "rad/s²"), LIGHT)
         if d_hat:
@@ -75,14 +79,14 @@ def styles(
 
 @functools.lru_cache(maxsize=16)
 def styles_batch(
-    extra: tuple[Series, ...], x_hat: bool, d_hat: bool, rotors: bool
+    extra: tuple[Series, ...], x_hat: bool, d_hat: bool, rotors: bool, input_unit: str = "N"
 ) -> pa.RecordBatch:
     """One static record batch with every series' legend name, colour and width.
 
     One batch instead of one ``rr.log`` per entity (~50 calls would cost ~5 ms); cached, since a
     sweep records many runs of the same controller (a RecordBatch is immutable).
     """
-    st = styles(extra, x_hat=x_hat, d_hat=d_hat, rotors=rotors)
+    st = styles(extra, x_hat=x_hat, d_hat=d_hat, rotors=rotors, input_unit=input_unit)
     d_name = rr.SeriesLines.descriptor_names()
     d_col = rr.SeriesLines.descriptor_colors()
     d_width = rr.SeriesLines.descriptor_widths()
@@ -106,7 +110,7 @@ def prediction_view_name(key: str, unit: str) -> str:
     return f"{key} prediction [{unit}] vs time [s]"
 
 
-def blueprint(telemetry: Sequence[Series]) -> rrb.Blueprint:
+def blueprint(telemetry: Sequence[Series], input_unit: str = "N") -> rrb.Blueprint:
     """Build the default layout: the 3D model beside tabs for Fig. 2/4, Fig. 3/5, solver, rotors.
 
     The tracking tab has, beside each time series of x1, x2, u1, u2, a 2D view with time on
@@ -115,6 +119,8 @@ def blueprint(telemetry: Sequence[Series]) -> rrb.Blueprint:
 
     Args:
         telemetry: (entity, label, unit) of each declared telemetry field, for the solver tab.
+        input_unit: the plant's input unit, "V" (the rig's control voltages) or "N" (thrust),
+            in the names of the u views.
     """
 
     def ts(name: str, *paths: str) -> rrb.TimeSeriesView:
@@ -130,12 +136,12 @@ def blueprint(telemetry: Sequence[Series]) -> rrb.Blueprint:
     fig24 = rrb.Grid(
         ts("x1 with r1 [rad]", "plant/state/x1", "reference/r1"),
         pred("x1", "rad"),
-        ts("u1 [N]", "input/applied/u1", "input/commanded/u1"),
-        pred("u1", "N"),
+        ts(f"u1 [{input_unit}]", "input/applied/u1", "input/commanded/u1"),
+        pred("u1", input_unit),
         ts("x2 with r2 [rad]", "plant/state/x2", "reference/r2"),
         pred("x2", "rad"),
-        ts("u2 [N]", "input/applied/u2", "input/commanded/u2"),
-        pred("u2", "N"),
+        ts(f"u2 [{input_unit}]", "input/applied/u2", "input/commanded/u2"),
+        pred("u2", input_unit),
         grid_columns=2,
         name="Fig. 2/4 tracking",
     )

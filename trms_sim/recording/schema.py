@@ -79,11 +79,16 @@ def _physics_columns() -> list[tuple[str, str, int, EntitySpec]]:
         spec = EntitySpec(f"reference for x{i + 1}", "rad", "physics", f"r{i + 1}")
         out.append((f"reference/r{i + 1}", "r", i, spec))
     for i in range(2):
-        spec = EntitySpec(f"controller's command, held, rotor {i + 1}", "N", "physics", f"u{i + 1}")
+        spec = EntitySpec(
+            f"controller's command, held, rotor {i + 1}", "N (V on the rig)", "physics", f"u{i + 1}"
+        )
         out.append((f"input/commanded/u{i + 1}", "u_cmd", i, spec))
     for i in range(2):
         spec = EntitySpec(
-            f"input applied after the plant's limits, rotor {i + 1}", "N", "physics", f"u{i + 1}"
+            f"input applied after the plant's limits, rotor {i + 1}",
+            "N (V on the rig)",
+            "physics",
+            f"u{i + 1}",
         )
         out.append((f"input/applied/u{i + 1}", "u_applied", i, spec))
     for i in range(2):
@@ -180,7 +185,7 @@ def _entities() -> dict[str, EntitySpec]:
         "control",
     )
     for key, path in PREDICTION_ENTITIES.items():
-        unit = "rad" if key.startswith("x") else "N"
+        unit = "rad" if key.startswith("x") else "N (V on the rig)"
         when = "at t_k + (i+1) Ts" if key.startswith("x") else "held from t_k + i Ts"
         ent[path] = EntitySpec(
             f"predicted {key} over the horizon, {when}: LineStrips2D (time [s], value) logged "

@@ -317,7 +317,8 @@ class Recorder:
         if has_cost:
             extra.append((COST_ENTITY, "cost", "1"))
         rec.send_record_batch(
-            styles_batch(tuple(extra), self._x_hat, self._d_hat, self._rotors), index=None
+            styles_batch(tuple(extra), self._x_hat, self._d_hat, self._rotors, traj.input_unit),
+            index=None,
         )
         self._scene = scene_of(model)
         self._scene.qpos_columns = {
@@ -331,7 +332,7 @@ class Recorder:
         self._build_schemas(traj)
         # make_default: the layout travels in the file; make_active: a live viewer switches to
         # it for each new run instead of keeping a stale layout from another controller.
-        rec.send_blueprint(blueprint(tel), make_active=True, make_default=True)
+        rec.send_blueprint(blueprint(tel, traj.input_unit), make_active=True, make_default=True)
 
     def _log_prediction_styles(self, traj: Trajectory) -> None:
         rec = self._rec
