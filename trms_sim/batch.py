@@ -31,11 +31,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import mujoco
+import mujoco.batch
 import mujoco.rollout
 import numpy as np
 
 from trms_sim.controller import Controller, ControllerBatch, Predictive
 from trms_sim.engine.closed_loop import run_facts
+from trms_sim.engine.limits import BAD_WARNINGS
 from trms_sim.loop import DivergenceLimits, runaway_cause
 from trms_sim.plant import Plant
 from trms_sim.trajectory import Trajectory
@@ -46,8 +48,6 @@ References = Callable[[np.ndarray], np.ndarray]
 """A function of the times t [s], shape (n,), returning (r1, r2) [rad], shape (n, 2)."""
 
 _S = mujoco.mjtState
-_STATE_SPEC = int(_S.mjSTATE_FULLPHYSICS)  # what rollout takes and returns per step
-_CONTROL_SPEC = int(_S.mjSTATE_CTRL) | int(_S.mjSTATE_QFRC_APPLIED)
 
 
 @dataclass
@@ -90,11 +90,6 @@ class LockstepPool:
         self.close()
 
 
-def _offset(m: mujoco.MjModel, bit: int) -> int:
-    """Index in a FULLPHYSICS state vector where the component ``bit`` starts."""
-    return int(mujoco.mj_stateSize(m, _STATE_SPEC & (bit - 1)))
-
-
 def check_batchable(plants: Sequence[Plant]) -> None:
     """Raise ValueError unless ``plants`` can run in lockstep (see the module docstring)."""
     if not plants:
@@ -133,12 +128,14 @@ class _Members:
 
     def __init__(self, K: int, n: int) -> None:
         self.running = np.ones(K, dtype=bool)
+        self.nrunning = K
         self.stop = np.full(K, n)  # physics steps kept
         self.stop_j = np.zeros(K, dtype=int)  # control instants kept
         self.failure: list[str | None] = [None] * K
 
     def end(self, i: int, k: int, j: int, why: str) -> None:
         self.running[i] = False
+        self.nrunning -= 1
         self.stop[i] = k
         self.stop_j[i] = j
         self.failure[i] = why
@@ -170,7 +167,8 @@ def run_batch(
         seeds: per member, the measurement-noise seed of its plant reset.
         limits: the divergence limits, shared.
         metas: per member, the provenance stored in its trajectory.
-        pool: a :class:`LockstepPool` to reuse (one is made and closed otherwise).
+        pool: a :class:`LockstepPool` to reuse (one is made and closed otherwise); the
+            batch steps on its number of threads.
         progress: called as progress(steps_done, steps_total).
 
     Returns:
@@ -191,24 +189,57 @@ def run_batch(
     )
     if batch.K != len(plants) or len(references) != len(plants):
         raise ValueError(f"{len(plants)} plants need as many controllers and references")
-    own_pool = pool is None
-    pool = pool or LockstepPool(plants[0].model)
-    try:
-        run = _Lockstep(plants, batch, references, duration_s, period, limits, pool)
-        run.start(x0, seeds)
-        k = 0
-        while k < run.n:
-            steps = min(period, run.n - k)
-            run.instant(k)
-            run.advance(k, steps)
-            k += steps
-            if progress is not None:
-                progress(k, run.n)
-    finally:
-        if own_pool:
-            pool.close()
+    nthread = len(os.sched_getaffinity(0)) if pool is None else pool.nthread
+    run = _Lockstep(plants, batch, references, duration_s, period, limits, nthread)
+    run.start(x0, seeds)
+    k = 0
+    while k < run.n:
+        steps = min(period, run.n - k)
+        run.instant(k)
+        run.advance(k, steps)
+        k += steps
+        if progress is not None:
+            progress(k, run.n)
     trajs = [run.trajectory(i, metas[i] if metas is not None else {}) for i in range(batch.K)]
     return BatchResult(trajs, list(batch.errors), time.perf_counter() - started)
+
+
+_INTEGRATION = int(_S.mjSTATE_INTEGRATION)
+_BAD_IDS = sorted(int(w) for w in BAD_WARNINGS)
+_BAD = slice(_BAD_IDS[0], _BAD_IDS[-1] + 1)  # the warnings that end a run: a view, not a copy
+_RECORD = ("qpos", "qvel", "sensordata")
+if list(range(_BAD.start, _BAD.stop)) != _BAD_IDS:
+    raise ImportError("MuJoCo's unstable-simulation warnings are no longer contiguous")
+
+
+class _Physics:
+    """The K plants' physics as one ``mujoco.batch.Batch``: MuJoCo's own lockstep stepper.
+
+    One copy of the first plant's model with the fields the mismatch scales
+    (:attr:`Plant.MISMATCH_FIELDS`) expanded per plant, so each simulation runs on its
+    plant's model field for field (one model in the cache, not K: K distinct models make a
+    lockstep step up to ~4x the same step of one long rollout). The state of simulation i
+    starts as plant i's after its reset; the batch keeps it between calls.
+    """
+
+    def __init__(self, plants: Sequence[Plant], nthread: int) -> None:
+        m0 = plants[0].model
+        K = len(plants)
+        # Batch counts the calling thread among its threads, and reads 0 as "all cores".
+        self.sim = mujoco.batch.Batch(m0, K, nthread=max(1, nthread))
+        for name in Plant.MISMATCH_FIELDS:
+            values = np.stack([getattr(p.model, name) for p in plants])
+            if not np.all(values == getattr(m0, name)):
+                self.sim.expand(name)[...] = values
+        sim = self.sim
+        self.ctrl, self.qfrc = sim.bind("ctrl"), sim.bind("qfrc_applied")
+        self.qpos, self.qvel, self.sens = sim.bind("qpos"), sim.bind("qvel"), sim.bind("sensordata")
+        self.bad = sim.warning[:, _BAD, 1]  # live: the counters of the last call
+
+    def load(self, plants: Sequence[Plant]) -> None:
+        """Take over each plant's current state (after its reset) as its simulation's."""
+        for i, p in enumerate(plants):
+            mujoco.mj_getState(p.model, p.data, self.sim.state[i], _INTEGRATION)
 
 
 class _Lockstep:
@@ -216,6 +247,8 @@ class _Lockstep:
 
     :meth:`instant` is a control instant (divergence, measurement, controller, records);
     :meth:`advance` the physics to the next one; :meth:`trajectory` a member's result.
+    Per step, a few numpy calls on (K, ·) arrays: the fast paths assume every member runs
+    and is finite, and fall back to per-member work only when one is not.
     """
 
     def __init__(
@@ -226,88 +259,108 @@ class _Lockstep:
         duration_s: float,
         period: int,
         limits: DivergenceLimits | None,
-        pool: LockstepPool,
+        nthread: int,
     ) -> None:
-        self.plants, self.batch, self.pool, self.period = list(plants), batch, pool, period
+        self.plants, self.batch, self.period = list(plants), batch, period
         self.limits = limits or DivergenceLimits()
         K = self.K = len(plants)
         p0 = plants[0]
-        m0 = p0.model
         self.dt = dt = p0.timestep
         self.n = n = int(round(duration_s / dt))
         if n < 1:
             raise ValueError(f"duration_s = {duration_s} is shorter than one physics step ({dt} s)")
         self.m = m = (n + period - 1) // period
         self.t_list = (np.arange(n) * dt).tolist()
-        self.R = np.empty((K, n, 2))
+        self.R = np.empty((n, K, 2))  # time-major: one instant's K references contiguous
         for i, ref in enumerate(references):
             r = np.asarray(ref(np.arange(n) * dt), dtype=float)
             if r.shape != (n, 2) or not np.all(np.isfinite(r)):
                 raise ValueError("references must return finite values of shape (n, 2)")
-            self.R[i] = r
-        self.ns = ns = int(mujoco.mj_stateSize(m0, _STATE_SPEC))
-        self.nsd, self.nu, nv = m0.nsensordata, m0.nu, m0.nv
-        # Where things are in a state vector, a control vector and the sensor data.
-        qpos0 = _offset(m0, int(_S.mjSTATE_QPOS))
-        qvel0 = _offset(m0, int(_S.mjSTATE_QVEL))
-        self.cx = np.concatenate([qpos0 + p0.qpos_adr, qvel0 + p0.dof_adr])  # x1..x4
-        self.cv = qvel0 + p0.dof_adr
+            self.R[:, i] = r
+        self.phys = _Physics(plants, nthread)
+        self.qadr, self.dadr = p0.qpos_adr, p0.dof_adr
         self.c_thrust = p0.sensor_adr[4:6]
         self.c_ctrl = np.asarray(p0.actuator_ids)
         self.lo = np.stack([p.ctrl_low for p in plants])
         self.hi = np.stack([p.ctrl_high for p in plants])
         self.noisy = [i for i, p in enumerate(plants) if p.corrupts]
         self.disturbed = [i for i, p in enumerate(plants) if p.disturbances]
-        self.torques = np.zeros((K, Plant.TORQUE_BLOCK_STEPS, nv))
-        self.block_k0 = -Plant.TORQUE_BLOCK_STEPS
-        self.STATE = np.empty((n + 1, K, ns))
-        self.SENS = np.empty((n, K, self.nsd))
-        self.CTRL = np.zeros((n, K, self.nu + nv))
-        self.UCMD = np.empty((n, K, 2))
-        self.YH = np.full((m, K, 6), np.nan)
-        self.CT = np.full((m, K), np.nan)
-        self.TEL = {f.name: np.full((m, K), np.nan) for f in batch.telemetry_fields}
-        self.XH: np.ndarray | None = None
-        self.DH: np.ndarray | None = None
-        self.models = [p.model for p in plants]
+        self._histories(n, m, K, p0.model.nv)
         self.mem = _Members(K, n)
         lim = self.limits
         self.lim = np.array([lim.max_abs_x1_rad, lim.max_abs_x2_rad]
                             + [lim.max_abs_rate_rad_s] * 2)  # fmt: skip
         self.Y = np.empty((K, 6))
         self.U = np.zeros((K, 2))
+        self._abs = np.empty((K, 4))
+        self._ok = np.empty((K, 4), dtype=bool)
         self.j = 0
+
+    def _histories(self, n: int, m: int, K: int, nv: int) -> None:
+        """Allocate the run's records, time-major."""
+        self.X = np.empty((n + 1, K, 4))  # x1..x4 after each step (row 0: the reset state)
+        self.TH = np.empty((n, K, 2))  # the thrust sensors over each step
+        self.UA = np.empty((n, K, 2))  # the input applied (clipped)
+        self.UCMD = np.empty((n, K, 2))
+        self.TAU = np.zeros((n, K, nv)) if self.disturbed else None
+        nblock = Plant.TORQUE_BLOCK_STEPS
+        for k0 in range(0, n, nblock) if self.TAU is not None else ():
+            # Each plant's own blocks, in its run's order (a random gust draws them in turn).
+            stop = min(n, k0 + nblock)
+            for i in self.disturbed:
+                self.TAU[k0:stop, i] = self.plants[i].torque_block(k0)[: stop - k0]
+        self.YH = np.full((m, K, 6), np.nan)
+        self.CT = np.full((m, K), np.nan)
+        self.TEL = {f.name: np.full((m, K), np.nan) for f in self.batch.telemetry_fields}
+        self.XH: np.ndarray | None = None
+        self.DH: np.ndarray | None = None
 
     def start(self, x0: Sequence[np.ndarray | None] | None, seeds: Any) -> None:
         """Reset each plant as a single run does and read its first measurement from it."""
         for i, p in enumerate(self.plants):
             p.reset(x0=None if x0 is None else x0[i], seed=None if seeds is None else seeds[i])
             self.Y[i] = p.measure()
-            mujoco.mj_getState(p.model, p.data, self.STATE[0, i], _STATE_SPEC)
+            self.X[0, i] = p.state
+        self.phys.load(self.plants)
         self.thrust_last = self.Y[:, 4:6].copy()  # the thrust sensors before the first step
         self.batch.reset(self.Y)
 
     def _runaway(self, k: int, j: int) -> None:
         """End the running members whose state at step k is beyond the limits."""
-        x = self.STATE[k][:, self.cx]
-        bad = self.mem.running & ~np.all(np.abs(x) <= self.lim, axis=1)
+        x = self.X[k]
+        ok = np.less_equal(np.abs(x, out=self._abs), self.lim, out=self._ok)  # NaN: not ok
+        if ok.all():
+            return
+        bad = self.mem.running & ~ok.all(axis=1)
         for i in np.flatnonzero(bad).tolist():
             self.mem.end(i, k, j, runaway_cause(self.t_list[k], x[i], self.limits))
             self.batch.retire(i)
 
     def instant(self, k: int) -> None:
         """Control instant k: divergence, measurement, the controllers, their records."""
-        mem, batch, Y, j, t = self.mem, self.batch, self.Y, self.j, self.t_list[k]
+        mem, batch, Y, j = self.mem, self.batch, self.Y, self.j
         self._runaway(k, j)
         if k > 0:
-            Y[:, :4] = self.STATE[k][:, self.cx]
+            Y[:, :4] = self.X[k]
             Y[:, 4:6] = self.thrust_last
             for i in self.noisy:
                 if mem.running[i]:
                     self.plants[i].corrupt(Y[i])
         t0 = time.perf_counter()
-        U = batch.step_batch(t, Y, self.R[:, k])
-        ct = (time.perf_counter() - t0) / max(1, int(mem.running.sum()))
+        U = batch.step_batch(self.t_list[k], Y, self.R[k])
+        ct = (time.perf_counter() - t0) / max(1, mem.nrunning)
+        if np.count_nonzero(batch.active) != mem.nrunning or not np.isfinite(U).all():
+            self._failed(k, U)
+        self.YH[j] = Y
+        self.CT[j] = ct
+        self._record(j)
+        self.j = j + 1
+        # An ended member's row: anything finite (its plant steps on, unrecorded).
+        self.U = U if mem.nrunning == self.K else np.where(mem.running[:, None], U, 0.0)
+
+    def _failed(self, k: int, U: np.ndarray) -> None:
+        """End the members whose controller raised or returned a non-finite input at k."""
+        mem, batch, j, t = self.mem, self.batch, self.j, self.t_list[k]
         # A member whose controller raised was retired by the batch itself.
         for i in np.flatnonzero(mem.running & ~batch.active).tolist():
             err = batch.errors[i]
@@ -319,8 +372,10 @@ class _Lockstep:
             got = f"u must be 2 finite numbers (u1, u2), got {U[i].tolist()!r}"
             mem.end(i, k, j, f"t = {t:.3f} s: the controller returned an invalid input: {got}")
             batch.retire(i)
-        self.YH[j] = Y
-        self.CT[j] = ct
+
+    def _record(self, j: int) -> None:
+        """Keep the controllers' telemetry and estimates of instant j."""
+        batch = self.batch
         tel = batch.telemetry_batch()
         for name, column in self.TEL.items():
             column[j] = tel[name]
@@ -332,50 +387,45 @@ class _Lockstep:
             if dh is not None:
                 self.DH = np.full((self.m, self.K, 2), np.nan) if self.DH is None else self.DH
                 self.DH[j] = dh
-        self.j = j + 1
-        self.U = np.where(mem.running[:, None], U, 0.0)  # an ended member's row: anything finite
-
-    def _torque(self, kk: int) -> np.ndarray:
-        """Return the external forces of step kk for all K, (K, nv) [N·m], from the blocks."""
-        nblock = Plant.TORQUE_BLOCK_STEPS
-        if not self.block_k0 <= kk < self.block_k0 + nblock:
-            self.block_k0 = (kk // nblock) * nblock
-            for i in self.disturbed:
-                self.torques[i] = self.plants[i].torque_block(self.block_k0)
-        return self.torques[:, kk - self.block_k0]
 
     def advance(self, k: int, steps: int) -> None:
         """Step all K plants from step k for ``steps`` steps under the held inputs."""
-        K, ns, nsd, nu, mem = self.K, self.ns, self.nsd, self.nu, self.mem
-        ctl = self.CTRL[k : k + steps]
-        ctl[:, :, self.c_ctrl] = np.minimum(np.maximum(self.U, self.lo), self.hi)
+        phys, mem = self.phys, self.mem
+        u = np.minimum(np.maximum(self.U, self.lo), self.hi)
         self.UCMD[k : k + steps] = self.U
-        if self.disturbed:
-            for s in range(steps):
-                ctl[s, :, nu:] = self._torque(k + s)
-        roll = self.pool.rollout.rollout
-        if steps == 1:  # one step: the rollout reads and writes the histories in place
-            roll(self.models, self.pool.data, self.STATE[k], ctl.reshape(K, 1, -1),
-                 control_spec=_CONTROL_SPEC, skip_checks=True, nstep=1,
-                 state=self.STATE[k + 1].reshape(K, 1, ns),
-                 sensordata=self.SENS[k].reshape(K, 1, nsd))  # fmt: skip
+        self.UA[k : k + steps] = u
+        tau = None if self.TAU is None else self.TAU[k : k + steps]
+        if steps == 1:
+            phys.ctrl[:, self.c_ctrl] = u
+            if tau is not None:
+                phys.qfrc[...] = tau[0]
+            phys.sim.step()
+            self.X[k + 1, :, :2] = phys.qpos[:, self.qadr]
+            self.X[k + 1, :, 2:] = phys.qvel[:, self.dadr]
+            self.TH[k] = phys.sens[:, self.c_thrust]
         else:
-            cb = np.ascontiguousarray(ctl.transpose(1, 0, 2))
-            sb, db = np.empty((K, steps, ns)), np.empty((K, steps, nsd))
-            roll(self.models, self.pool.data, np.ascontiguousarray(self.STATE[k]), cb,
-                 control_spec=_CONTROL_SPEC, skip_checks=True, nstep=steps,
-                 state=sb, sensordata=db)  # fmt: skip
-            self.STATE[k + 1 : k + 1 + steps] = sb.transpose(1, 0, 2)
-            self.SENS[k : k + steps] = db.transpose(1, 0, 2)
-            for s in range(1, steps):  # runaway between instants ends a member there
-                self._runaway(k + s, self.j)
-        # MuJoCo resets a simulation it finds unstable (its time restarts): that member ends.
-        reset = mem.running & ~(self.STATE[k + steps][:, 0] > self.STATE[k][:, 0])
-        for i in np.flatnonzero(reset).tolist():
+            self._roll(k, steps, u, tau)
+        if phys.bad.any():  # MuJoCo found a simulation unstable: that member ends
             why = "MuJoCo reported an unstable simulation"
-            mem.end(i, k, self.j, f"t = {self.t_list[k]:.3f} s: {why}")
-            self.batch.retire(i)
-        self.thrust_last = self.SENS[k + steps - 1][:, self.c_thrust]
+            for i in np.flatnonzero(mem.running & phys.bad.any(axis=1)).tolist():
+                mem.end(i, k, self.j, f"t = {self.t_list[k]:.3f} s: {why}")
+                self.batch.retire(i)
+        self.thrust_last = self.TH[k + steps - 1]
+
+    def _roll(self, k: int, steps: int, u: np.ndarray, tau: np.ndarray | None) -> None:
+        """Advance ``steps`` > 1 steps in one batch rollout, recording each; check runaways."""
+        phys, K = self.phys, self.K
+        spec = int(_S.mjSTATE_CTRL)
+        ctl = np.broadcast_to(u[:, None, self.c_ctrl.argsort()], (K, steps, 2))
+        if tau is not None:
+            spec |= int(_S.mjSTATE_QFRC_APPLIED)
+            ctl = np.concatenate([ctl, tau.transpose(1, 0, 2)], axis=2)
+        out = phys.sim.rollout(steps, control=ctl, control_spec=spec, record=_RECORD)
+        self.X[k + 1 : k + 1 + steps, :, :2] = out["qpos"][:, :, self.qadr].transpose(1, 0, 2)
+        self.X[k + 1 : k + 1 + steps, :, 2:] = out["qvel"][:, :, self.dadr].transpose(1, 0, 2)
+        self.TH[k : k + steps] = out["sensordata"][:, :, self.c_thrust].transpose(1, 0, 2)
+        for s in range(1, steps):  # runaway between instants ends a member there
+            self._runaway(k + s, self.j)
 
     def trajectory(self, i: int, meta: dict[str, object]) -> Trajectory:
         """Member i's trajectory, laid out as ``run_closed_loop`` lays out a run."""
@@ -386,12 +436,16 @@ class _Lockstep:
 def _member(i: int, run: _Lockstep, meta: dict[str, object]) -> Trajectory:
     """Member i's trajectory from the batch's histories, as ``run_closed_loop`` lays it out."""
     n, m, plant, batch = run.n, run.m, run.plants[i], run.batch
-    st = run.STATE[:, i]
-    x = np.ascontiguousarray(st[:n, run.cx])
-    v = st[:, run.cv]
-    u_app = np.ascontiguousarray(run.CTRL[:, i][:, run.c_ctrl])
+    xs = run.X[:, i]
+    x = np.ascontiguousarray(xs[:n])
+    v = xs[:, 2:]
+    u_app = np.ascontiguousarray(run.UA[:, i])
     qacc = (v[1:] - v[:-1]) / run.dt
-    tau = run.CTRL[:, i, run.nu :][:, plant.dof_adr] if plant.disturbances else np.zeros((n, 2))
+    tau = (
+        np.ascontiguousarray(run.TAU[:, i][:, plant.dof_adr])
+        if run.TAU is not None and plant.disturbances
+        else np.zeros((n, 2))
+    )
     tel = {k: np.ascontiguousarray(a[:, i]) for k, a in run.TEL.items()}
     planner = isinstance(batch.members[0], Predictive)
     cost = None
@@ -400,12 +454,12 @@ def _member(i: int, run: _Lockstep, meta: dict[str, object]) -> Trajectory:
     traj = Trajectory(
         t=np.arange(n) * run.dt,
         x=x,
-        r=run.R[i],
+        r=np.ascontiguousarray(run.R[:, i]),
         u_cmd=np.ascontiguousarray(run.UCMD[:, i]),
         u_applied=u_app,
-        thrust=np.ascontiguousarray(run.SENS[:, i][:, run.c_thrust]),
+        thrust=np.ascontiguousarray(run.TH[:, i]),
         d_true=plant.disturbance_from(qacc, x, u_app),
-        tau_ext=np.ascontiguousarray(tau),
+        tau_ext=tau,
         ctrl_index=np.arange(m) * run.period,
         y=np.ascontiguousarray(run.YH[:, i]),
         compute_time_s=np.ascontiguousarray(run.CT[:, i]),

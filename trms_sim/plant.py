@@ -446,6 +446,12 @@ class Plant:
             u_max=float(m.actuator_ctrlrange[self.actuator_ids[0], 1]),
         )
 
+    MISMATCH_FIELDS = (
+        "body_mass", "body_inertia", "dof_armature", "dof_damping", "actuator_gainprm",
+    )  # fmt: skip
+    """The ``MjModel`` fields the mismatch scales: the only ones two plants of one model
+    file and timestep differ in (a lockstep batch expands exactly these per plant)."""
+
     def _apply_mismatch(self, mm: Mismatch) -> None:
         m = self.model
         beam = m.body("beam").id
