@@ -212,6 +212,14 @@ if list(range(_BAD.start, _BAD.stop)) != _BAD_IDS:
     raise ImportError("MuJoCo's unstable-simulation warnings are no longer contiguous")
 
 
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """Return ``index`` as a slice when it is an increasing run of integers, else itself."""
+    idx = np.asarray(index, dtype=int)
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + idx.size)
+    return idx
+
+
 class _Physics:
     """The K plants' physics as one ``mujoco.batch.Batch``: MuJoCo's own lockstep stepper.
 
@@ -272,15 +280,19 @@ class _Lockstep:
         self.m = m = (n + period - 1) // period
         self.t_list = (np.arange(n) * dt).tolist()
         self.R = np.empty((n, K, 2))  # time-major: one instant's K references contiguous
+        self.r_member: list[np.ndarray] = []
         for i, ref in enumerate(references):
             r = np.asarray(ref(np.arange(n) * dt), dtype=float)
             if r.shape != (n, 2) or not np.all(np.isfinite(r)):
                 raise ValueError("references must return finite values of shape (n, 2)")
             self.R[:, i] = r
+            self.r_member.append(r)
         self.phys = _Physics(plants, nthread)
-        self.qadr, self.dadr = p0.qpos_adr, p0.dof_adr
-        self.c_thrust = p0.sensor_adr[4:6]
-        self.c_ctrl = np.asarray(p0.actuator_ids)
+        # Column indices as slices where they are ranges: a view, not numpy's fancy indexing.
+        self.qadr, self.dadr = _as_slice(p0.qpos_adr), _as_slice(p0.dof_adr)
+        self.c_thrust = _as_slice(p0.sensor_adr[4:6])
+        self.c_ctrl = _as_slice(np.asarray(p0.actuator_ids))
+        self.ctrl_order = np.argsort(np.asarray(p0.actuator_ids))
         self.lo = np.stack([p.ctrl_low for p in plants])
         self.hi = np.stack([p.ctrl_high for p in plants])
         self.noisy = [i for i, p in enumerate(plants) if p.corrupts]
@@ -297,21 +309,27 @@ class _Lockstep:
         self.j = 0
 
     def _histories(self, n: int, m: int, K: int, nv: int) -> None:
-        """Allocate the run's records, time-major."""
-        self.X = np.empty((n + 1, K, 4))  # x1..x4 after each step (row 0: the reset state)
-        self.TH = np.empty((n, K, 2))  # the thrust sensors over each step
-        self.UA = np.empty((n, K, 2))  # the input applied (clipped)
-        self.UCMD = np.empty((n, K, 2))
-        self.TAU = np.zeros((n, K, nv)) if self.disturbed else None
+        """Allocate the run's records, member-major: a member's trajectory is a slice of each.
+
+        A step writes one strided column of K rows (K cache lines, reused by the next steps);
+        laid out time-major instead, gathering each member's columns at the end costs more.
+        Every row is written before it is read (np.empty): the step records all K members,
+        the ended ones too (their trajectories are cut where they ended).
+        """
+        self.X = np.empty((K, n + 1, 4))  # x1..x4 after each step (column 0: the reset state)
+        self.TH = np.empty((K, n, 2))  # the thrust sensors over each step
+        self.UA = np.empty((K, n, 2))  # the input applied (clipped)
+        self.UCMD = np.empty((K, n, 2))
+        self.TAU = np.zeros((n, K, nv)) if self.disturbed else None  # time-major: qfrc_applied
         nblock = Plant.TORQUE_BLOCK_STEPS
         for k0 in range(0, n, nblock) if self.TAU is not None else ():
             # Each plant's own blocks, in its run's order (a random gust draws them in turn).
             stop = min(n, k0 + nblock)
             for i in self.disturbed:
                 self.TAU[k0:stop, i] = self.plants[i].torque_block(k0)[: stop - k0]
-        self.YH = np.full((m, K, 6), np.nan)
-        self.CT = np.full((m, K), np.nan)
-        self.TEL = {f.name: np.full((m, K), np.nan) for f in self.batch.telemetry_fields}
+        self.YH = np.empty((K, m, 6))
+        self.CT = np.empty((K, m))
+        self.TEL = {f.name: np.empty((K, m)) for f in self.batch.telemetry_fields}
         self.XH: np.ndarray | None = None
         self.DH: np.ndarray | None = None
 
@@ -320,14 +338,14 @@ class _Lockstep:
         for i, p in enumerate(self.plants):
             p.reset(x0=None if x0 is None else x0[i], seed=None if seeds is None else seeds[i])
             self.Y[i] = p.measure()
-            self.X[0, i] = p.state
+            self.X[i, 0] = p.state
         self.phys.load(self.plants)
         self.thrust_last = self.Y[:, 4:6].copy()  # the thrust sensors before the first step
         self.batch.reset(self.Y)
 
     def _runaway(self, k: int, j: int) -> None:
         """End the running members whose state at step k is beyond the limits."""
-        x = self.X[k]
+        x = self.X[:, k]
         ok = np.less_equal(np.abs(x, out=self._abs), self.lim, out=self._ok)  # NaN: not ok
         if ok.all():
             return
@@ -341,7 +359,7 @@ class _Lockstep:
         mem, batch, Y, j = self.mem, self.batch, self.Y, self.j
         self._runaway(k, j)
         if k > 0:
-            Y[:, :4] = self.X[k]
+            Y[:, :4] = self.X[:, k]
             Y[:, 4:6] = self.thrust_last
             for i in self.noisy:
                 if mem.running[i]:
@@ -351,8 +369,8 @@ class _Lockstep:
         ct = (time.perf_counter() - t0) / max(1, mem.nrunning)
         if np.count_nonzero(batch.active) != mem.nrunning or not np.isfinite(U).all():
             self._failed(k, U)
-        self.YH[j] = Y
-        self.CT[j] = ct
+        self.YH[:, j] = Y
+        self.CT[:, j] = ct
         self._record(j)
         self.j = j + 1
         # An ended member's row: anything finite (its plant steps on, unrecorded).
@@ -378,31 +396,31 @@ class _Lockstep:
         batch = self.batch
         tel = batch.telemetry_batch()
         for name, column in self.TEL.items():
-            column[j] = tel[name]
+            column[:, j] = tel[name]
         xh = batch.x_hat_batch
-        if xh is not None:
-            self.XH = np.full((self.m, self.K, 4), np.nan) if self.XH is None else self.XH
-            self.XH[j] = xh
+        if xh is not None:  # made at the first instant (j = 0), so every row is written
+            self.XH = np.empty((self.K, self.m, 4)) if self.XH is None else self.XH
+            self.XH[:, j] = xh
             dh = batch.d_hat_batch
             if dh is not None:
-                self.DH = np.full((self.m, self.K, 2), np.nan) if self.DH is None else self.DH
-                self.DH[j] = dh
+                self.DH = np.empty((self.K, self.m, 2)) if self.DH is None else self.DH
+                self.DH[:, j] = dh
 
     def advance(self, k: int, steps: int) -> None:
         """Step all K plants from step k for ``steps`` steps under the held inputs."""
         phys, mem = self.phys, self.mem
         u = np.minimum(np.maximum(self.U, self.lo), self.hi)
-        self.UCMD[k : k + steps] = self.U
-        self.UA[k : k + steps] = u
+        self.UCMD[:, k : k + steps] = self.U[:, None]
+        self.UA[:, k : k + steps] = u[:, None]
         tau = None if self.TAU is None else self.TAU[k : k + steps]
         if steps == 1:
             phys.ctrl[:, self.c_ctrl] = u
             if tau is not None:
                 phys.qfrc[...] = tau[0]
             phys.sim.step()
-            self.X[k + 1, :, :2] = phys.qpos[:, self.qadr]
-            self.X[k + 1, :, 2:] = phys.qvel[:, self.dadr]
-            self.TH[k] = phys.sens[:, self.c_thrust]
+            self.X[:, k + 1, :2] = phys.qpos[:, self.qadr]
+            self.X[:, k + 1, 2:] = phys.qvel[:, self.dadr]
+            self.TH[:, k] = phys.sens[:, self.c_thrust]
         else:
             self._roll(k, steps, u, tau)
         if phys.bad.any():  # MuJoCo found a simulation unstable: that member ends
@@ -410,20 +428,20 @@ class _Lockstep:
             for i in np.flatnonzero(mem.running & phys.bad.any(axis=1)).tolist():
                 mem.end(i, k, self.j, f"t = {self.t_list[k]:.3f} s: {why}")
                 self.batch.retire(i)
-        self.thrust_last = self.TH[k + steps - 1]
+        self.thrust_last = self.TH[:, k + steps - 1]
 
     def _roll(self, k: int, steps: int, u: np.ndarray, tau: np.ndarray | None) -> None:
         """Advance ``steps`` > 1 steps in one batch rollout, recording each; check runaways."""
         phys, K = self.phys, self.K
         spec = int(_S.mjSTATE_CTRL)
-        ctl = np.broadcast_to(u[:, None, self.c_ctrl.argsort()], (K, steps, 2))
+        ctl = np.broadcast_to(u[:, None, self.ctrl_order], (K, steps, 2))
         if tau is not None:
             spec |= int(_S.mjSTATE_QFRC_APPLIED)
             ctl = np.concatenate([ctl, tau.transpose(1, 0, 2)], axis=2)
         out = phys.sim.rollout(steps, control=ctl, control_spec=spec, record=_RECORD)
-        self.X[k + 1 : k + 1 + steps, :, :2] = out["qpos"][:, :, self.qadr].transpose(1, 0, 2)
-        self.X[k + 1 : k + 1 + steps, :, 2:] = out["qvel"][:, :, self.dadr].transpose(1, 0, 2)
-        self.TH[k : k + steps] = out["sensordata"][:, :, self.c_thrust].transpose(1, 0, 2)
+        self.X[:, k + 1 : k + 1 + steps, :2] = out["qpos"][:, :, self.qadr]
+        self.X[:, k + 1 : k + 1 + steps, 2:] = out["qvel"][:, :, self.dadr]
+        self.TH[:, k : k + steps] = out["sensordata"][:, :, self.c_thrust]
         for s in range(1, steps):  # runaway between instants ends a member there
             self._runaway(k + s, self.j)
 
@@ -436,17 +454,18 @@ class _Lockstep:
 def _member(i: int, run: _Lockstep, meta: dict[str, object]) -> Trajectory:
     """Member i's trajectory from the batch's histories, as ``run_closed_loop`` lays it out."""
     n, m, plant, batch = run.n, run.m, run.plants[i], run.batch
-    xs = run.X[:, i]
-    x = np.ascontiguousarray(xs[:n])
+    # Copies: a trajectory kept must not hold the whole batch's histories alive.
+    xs = run.X[i]
+    x = xs[:n].copy()
     v = xs[:, 2:]
-    u_app = np.ascontiguousarray(run.UA[:, i])
+    u_app = run.UA[i].copy()
     qacc = (v[1:] - v[:-1]) / run.dt
     tau = (
         np.ascontiguousarray(run.TAU[:, i][:, plant.dof_adr])
         if run.TAU is not None and plant.disturbances
         else np.zeros((n, 2))
     )
-    tel = {k: np.ascontiguousarray(a[:, i]) for k, a in run.TEL.items()}
+    tel = {k: a[i].copy() for k, a in run.TEL.items()}
     planner = isinstance(batch.members[0], Predictive)
     cost = None
     if planner:  # as the loop: the cost a controller declares as telemetry, else NaN
@@ -454,22 +473,22 @@ def _member(i: int, run: _Lockstep, meta: dict[str, object]) -> Trajectory:
     traj = Trajectory(
         t=np.arange(n) * run.dt,
         x=x,
-        r=np.ascontiguousarray(run.R[:, i]),
-        u_cmd=np.ascontiguousarray(run.UCMD[:, i]),
+        r=run.r_member[i],
+        u_cmd=run.UCMD[i].copy(),
         u_applied=u_app,
-        thrust=np.ascontiguousarray(run.TH[:, i]),
+        thrust=run.TH[i].copy(),
         d_true=plant.disturbance_from(qacc, x, u_app),
         tau_ext=tau,
         ctrl_index=np.arange(m) * run.period,
-        y=np.ascontiguousarray(run.YH[:, i]),
-        compute_time_s=np.ascontiguousarray(run.CT[:, i]),
+        y=run.YH[i].copy(),
+        compute_time_s=run.CT[i].copy(),
         telemetry=tel,
         dt=run.dt,
         control_period_s=run.period * run.dt,
         meta={**meta, **run_facts(plant, batch.members[0])},
         telemetry_fields=batch.telemetry_fields,
-        x_hat=None if run.XH is None else np.ascontiguousarray(run.XH[:, i]),
-        d_hat=None if run.DH is None else np.ascontiguousarray(run.DH[:, i]),
+        x_hat=None if run.XH is None else run.XH[i].copy(),
+        d_hat=None if run.DH is None else run.DH[i].copy(),
         cost=cost,
     )
     failure = run.mem.failure[i]
