@@ -1050,7 +1050,7 @@ class DOBMPCBatch(ControllerBatch):
         self._sz, self._su, self._sy, self._saux = o.slice_z, o.slice_u, o.slice_y, o.slice_aux
         self._law = BatchMatrix([b.law_matrix for b in obs])
         self._fused = BatchMatrix([b.fused_matrix for b in obs])
-        self._cost = BatchMatrix([m._cost_form for m in members], exact=False)  # reported only
+        self._cost = BatchMatrix([m._cost_form for m in members])
         self._lo = np.stack([np.broadcast_to(b.u_min, (b.m,)) for b in obs])
         self._hi = np.stack([np.broadcast_to(b.u_max, (b.m,)) for b in obs])
         self._W = np.zeros((self.K, len(o.buffer)))
@@ -1101,7 +1101,7 @@ class DOBMPCBatch(ControllerBatch):
         inn = self._out[:, nz : nz + p]
         if self._stepped:
             w = np.hstack([v, self._W[:, self._saux]])
-            cost = batch_dot(self._cost.apply_left(w), w)  # (w @ C) @ w, as each member, to rounding
+            cost = batch_dot(self._cost.apply_left(w), w)  # (w @ C) @ w, as each member
         else:
             cost = np.full(self.K, np.nan)
         return {

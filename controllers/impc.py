@@ -1041,7 +1041,7 @@ class IMPCBatch(ControllerBatch):
         c0 = members[0]
         self._n, self._p, self._m = c0.n, c0.p, c0.m
         self._K_theta = BatchMatrix([c.solver.unconstrained_map for c in members])
-        self._W_theta = BatchMatrix([c.qp.W_theta for c in members], exact=False)  # cost only
+        self._W_theta = BatchMatrix([c.qp.W_theta for c in members])
         bounds = [c.solver.uniform_bounds for c in members]
         self._lo = np.array([b[0] for b in bounds if b is not None])
         self._hi = np.array([b[1] for b in bounds if b is not None])

@@ -392,45 +392,33 @@ class BatchMatrix:
     varies them): :meth:`apply` returns row i = A_i @ X[i], :meth:`apply_left` row i =
     X[i] @ A_i. Both are numpy's stacked ``matmul``, which runs one BLAS matrix-vector
     product per row: the same call, so the same floats, as ``A_i @ x`` on one member (a
-    single matrix product X @ Aᵀ would sum in another order, and a closed loop grows those
-    last-place differences past 1e-12 within seconds). One shared matrix when all K are equal.
-
-    ``exact=False`` is for a product nothing feeds back (a reported cost): with a shared
-    matrix it is then one matrix product for all K, ~1e-15 relative from the member's and
-    ~1/5 of K matrix-vector products' time.
+    single matrix product X @ Aᵀ would sum in another order). One shared matrix when all K
+    are equal.
 
     Args:
         matrices: K arrays of one shape (rows, cols).
-        exact: row i bit for bit as member i's own product (default), or to rounding.
     """
 
-    def __init__(self, matrices: Sequence[np.ndarray], exact: bool = True) -> None:
+    def __init__(self, matrices: Sequence[np.ndarray]) -> None:
         mats = [np.asarray(a, dtype=float) for a in matrices]
         first = mats[0]
         self.shared = all(a.shape == first.shape and np.array_equal(a, first) for a in mats)
         self.matrix: np.ndarray = np.ascontiguousarray(first if self.shared else np.stack(mats))
-        self._T = np.ascontiguousarray(first.T) if self.shared and not exact else None
 
     def apply(self, X: np.ndarray) -> np.ndarray:
         """Return row i = A_i @ X[i], shape (K, rows), for X of shape (K, cols)."""
-        if self._T is not None:
-            shared: np.ndarray = X @ self._T
-            return shared
         out: np.ndarray = np.matmul(self.matrix, X[:, :, None])[:, :, 0]
         return out
 
     def apply_left(self, X: np.ndarray) -> np.ndarray:
         """Return row i = X[i] @ A_i, shape (K, cols), for X of shape (K, rows)."""
-        if self._T is not None:
-            shared: np.ndarray = X @ self.matrix
-            return shared
         out: np.ndarray = np.matmul(X[:, None, :], self.matrix)[:, 0, :]
         return out
 
 
 def batch_dot(X: np.ndarray, Z: np.ndarray) -> np.ndarray:
-    """Return row i = X[i] @ Z[i], shape (K,), to rounding (a row sum, not K BLAS dots)."""
-    out: np.ndarray = np.einsum("ij,ij->i", X, Z)
+    """Return row i = X[i] @ Z[i], shape (K,): one BLAS dot per row, as on one member."""
+    out: np.ndarray = np.matmul(X[:, None, :], Z[:, :, None])[:, 0, 0]
     return out
 
 
