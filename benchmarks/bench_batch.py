@@ -11,7 +11,8 @@ its random mismatch and gust draws on ``gust_hold``, one controller type at a ti
 same process minutes apart and interleaved with the batched runs: ``mujoco.rollout`` stepping
 the same N plants (their own models, mismatch included) for the same simulated time with
 u = 0, on the same thread pool. Issue 24's targets at N = 1000 on 2 cores: DOB-MPC ≤ 1.5×
-the floor, IMPC ≤ 3×.
+the floor, IMPC ≤ 3× (wall time). The process CPU time of both is kept too: on a shared
+machine the wall ratio moves with the other jobs' load, the CPU ratio much less.
 """
 
 from __future__ import annotations
@@ -179,12 +180,13 @@ def batched(members: list[Member], pools: list[LockstepPool], batch: int) -> lis
         return [t for f in futures for t in f.result()]
 
 
-def floor(members: list[Member], pool: LockstepPool, batch: int) -> float:
-    """Step the members' plants with u = 0 for their duration on ``pool``; return the wall [s].
+def floor(members: list[Member], pool: LockstepPool, batch: int) -> tuple[float, float]:
+    """Step the members' plants with u = 0 for their duration on ``pool``; return wall, CPU [s].
 
-    Only the rollout calls are timed (the plants are built outside): the physics alone.
+    Only the rollout calls are timed (the plants are built outside): the physics alone. The
+    CPU time is the process's, every thread of the pool included.
     """
-    wall = 0.0
+    wall = cpu = 0.0
     for a in range(0, len(members), batch):
         group = members[a : a + batch]
         plants = [g.plant() for g in group]
@@ -196,10 +198,41 @@ def floor(members: list[Member], pool: LockstepPool, batch: int) -> float:
             p.reset(x0=g.x0)
             mujoco.mj_getState(p.model, p.data, S0[i], spec)
         ctrl = np.zeros((len(plants), n, plants[0].model.nu))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         pool.rollout.rollout([p.model for p in plants], pool.data, S0, ctrl, nstep=n)
         wall += time.perf_counter() - t0
-    return wall
+        cpu += time.process_time() - c0
+    return wall, cpu
+
+
+TARGETS = {"dob_mpc": 1.5, "impc": 3.0}
+"""Issue 24's targets: the batched wall time over the floor's, at N = 1000 on 2 cores."""
+
+
+def _loadavg() -> float | None:
+    """The 1-minute load average, or None where /proc is not there."""
+    try:
+        return float(Path("/proc/loadavg").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _machine() -> dict[str, Any]:
+    """Where and when: the commit, the cores, the load at the start, the UTC time."""
+    import os
+    import subprocess
+
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+            check=False,
+        ).stdout.strip() or None  # fmt: skip
+    except OSError:
+        commit = None
+    return {
+        "commit": commit, "cores": len(os.sched_getaffinity(0)), "loadavg_start": _loadavg(),
+        "utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()), "mujoco": mujoco.__version__,
+    }  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
@@ -207,8 +240,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=1000, help="N runs per controller")
     ap.add_argument(
-        "--batch", type=int, default=100,
-        help="plants per lockstep batch (a 10 s batch of 100 holds ~0.7 GB of arrays)",
+        "--batch", type=int, default=500,
+        help="plants per lockstep batch (a 10 s DOB-MPC batch of 100 holds ~0.3 GB of arrays)",
     )  # fmt: skip
     ap.add_argument("--threads", type=int, default=2, help="cores to use")
     ap.add_argument(
@@ -226,6 +259,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     doc: dict[str, Any] = {
         "runs": args.runs, "batch": args.batch, "threads": args.threads, "mode": args.mode,
         "duration_s": args.duration_s or 10.0, "controllers": {},
+        "targets": TARGETS, "machine": _machine(),
     }  # fmt: skip
     with threadpool_limits(limits=1, user_api="blas"):
         for ctrl in args.controllers.split(","):
@@ -236,13 +270,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 pools = [floor_pool]
             else:
                 pools = [LockstepPool(m0, 0) for _ in range(args.threads)]
-            floors, walls, diverged = [], [], 0
+            floors, walls, floor_cpu, cpus, diverged = [], [], [], [], 0
             try:
                 for _ in range(args.repeats):  # interleaved: drifting load hits both
-                    floors.append(floor(members, floor_pool, args.batch))
-                    t0 = time.perf_counter()
+                    fw, fc = floor(members, floor_pool, args.batch)
+                    floors.append(fw)
+                    floor_cpu.append(fc)
+                    t0, c0 = time.perf_counter(), time.process_time()
                     trajs = batched(members, pools, args.batch)
                     walls.append(time.perf_counter() - t0)
+                    cpus.append(time.process_time() - c0)
                     diverged = sum(status != "ok" for status, _ in trajs)
             finally:
                 for p in {id(p): p for p in [floor_pool, *pools]}.values():
@@ -250,13 +287,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             f, w = min(floors), min(walls)
             doc["controllers"][ctrl] = {
                 "floor_s": floors, "batched_s": walls, "ratio": w / f, "diverged": diverged,
+                "floor_cpu_s": floor_cpu, "batched_cpu_s": cpus,
+                "cpu_ratio": min(cpus) / min(floor_cpu),
             }  # fmt: skip
             print(
                 f"{ctrl}: {len(members)} runs, batched {w:.2f} s, floor {f:.2f} s "
                 f"(mujoco.rollout, u = 0, {args.threads} threads; mode {args.mode}): {w / f:.2f}x; "
-                f"{diverged} diverged",
+                f"{diverged} diverged; CPU {min(cpus):.2f} s vs {min(floor_cpu):.2f} s: "
+                f"{min(cpus) / min(floor_cpu):.2f}x",
                 file=sys.stderr,
             )
+    doc["machine"]["loadavg_end"] = _loadavg()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=2) + "\n")
     return doc

@@ -723,6 +723,58 @@ def sweeps_block(doc: dict[str, Any]) -> str:
     )
 
 
+def batch_block(doc: dict[str, Any]) -> str:
+    b = doc.get("batch") or {}
+    if not b.get("available"):
+        return "No batch benchmark results found; run `python -m benchmarks.bench_batch`."
+    targets = b.get("targets") or {"dob_mpc": 1.5, "impc": 3.0}
+    rows = []
+    for ctrl, c in b["controllers"].items():
+        target = targets.get(ctrl)
+        met = "—" if target is None else ("met" if c["ratio"] <= target else "not met")
+        cpu = c.get("cpu_ratio")
+        rows.append(
+            (
+                ctrl,
+                _f(min(c["batched_s"]), "{:.1f}"),
+                _f(min(c["floor_s"]), "{:.1f}"),
+                _f(c["ratio"], "{:.2f}"),
+                "—" if target is None else f"≤ {target:g}×, {met}",
+                "—" if cpu is None else _f(cpu, "{:.2f}"),
+                str(c["diverged"]),
+            )
+        )
+    mc = b.get("machine", {})
+    load = (
+        f"1-min load average {mc.get('loadavg_start')} at the start, "
+        f"{mc.get('loadavg_end')} at the end"
+    )
+    return (
+        markdown_table(
+            [
+                "controller",
+                "batched wall [s]",
+                "floor wall [s]",
+                "wall ratio",
+                "target",
+                "CPU ratio",
+                "not ok",
+            ],
+            rows,
+        )  # fmt: skip
+        + "\n\n"
+        + f"<sub>Copied from `{b['path']}` (written by `python -m benchmarks.bench_batch`, a "
+        f"separate process and time: commit {mc.get('commit')}, {mc.get('utc')} UTC, "
+        f"{mc.get('cores')} cores, {load}; mujoco {mc.get('mujoco')}). {b['runs']} gust_hold "
+        f"runs of {b['duration_s']:g} s per controller (the gust_rejection study's draws), in "
+        f"lockstep batches of {b['batch']} on {b['threads']} threads (mode {b['mode']}), "
+        "built, run and reduced to their metrics as a sweep keeps them; the floor is "
+        "`mujoco.rollout` stepping the same plants for the same time with u = 0 on the same "
+        "threads, in the same process, interleaved. Wall ratio: the best batched wall over "
+        "the best floor wall; CPU ratio: the same with the process CPU time.</sub>"
+    )
+
+
 def _per_step_findings(doc: dict[str, Any]) -> list[str]:
     """Return one sentence per scenario on the controllers' per-step cost and whole-run ratio."""
     out = []
@@ -835,6 +887,7 @@ BLOCKS = {
     "perf-blas": blas_block,
     "perf-gc": gc_block,
     "perf-sweeps": sweeps_block,
+    "perf-batch": batch_block,
     "perf-rig": rig_block,
 }
 
