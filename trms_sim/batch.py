@@ -28,7 +28,7 @@ import time
 import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import mujoco
 import mujoco.batch
@@ -200,7 +200,7 @@ def run_batch(
         k += steps
         if progress is not None:
             progress(k, run.n)
-    trajs = [run.trajectory(i, metas[i] if metas is not None else {}) for i in range(batch.K)]
+    trajs = run.trajectories(metas)
     return BatchResult(trajs, list(batch.errors), time.perf_counter() - started)
 
 
@@ -309,27 +309,29 @@ class _Lockstep:
         self.j = 0
 
     def _histories(self, n: int, m: int, K: int, nv: int) -> None:
-        """Allocate the run's records, member-major: a member's trajectory is a slice of each.
+        """Allocate the run's records, time-major: a step writes one contiguous row of K.
 
-        A step writes one strided column of K rows (K cache lines, reused by the next steps);
-        laid out time-major instead, gathering each member's columns at the end costs more.
-        Every row is written before it is read (np.empty): the step records all K members,
-        the ended ones too (their trajectories are cut where they ended).
+        (Member-major, each step would write K strided rows per record, ~K cache lines
+        each; the members' columns are gathered once at the end instead, in blocks,
+        :meth:`trajectories`.) Every row is written before it is read (np.empty): a step
+        records all K members, the ended ones too (their trajectories are cut where they
+        ended).
         """
-        self.X = np.empty((K, n + 1, 4))  # x1..x4 after each step (column 0: the reset state)
-        self.TH = np.empty((K, n, 2))  # the thrust sensors over each step
-        self.UA = np.empty((K, n, 2))  # the input applied (clipped)
-        self.UCMD = np.empty((K, n, 2))
-        self.TAU = np.zeros((n, K, nv)) if self.disturbed else None  # time-major: qfrc_applied
+        self.X = np.empty((n + 1, K, 4))  # x1..x4 after each step (row 0: the reset state)
+        self.TH = np.empty((n, K, 2))  # the thrust sensors over each step
+        self.UA = np.empty((n, K, 2))  # the input applied (clipped)
+        self.UCMD = np.empty((n, K, 2))
+        self.TAU = np.zeros((n, K, nv)) if self.disturbed else None
         nblock = Plant.TORQUE_BLOCK_STEPS
         for k0 in range(0, n, nblock) if self.TAU is not None else ():
             # Each plant's own blocks, in its run's order (a random gust draws them in turn).
             stop = min(n, k0 + nblock)
             for i in self.disturbed:
                 self.TAU[k0:stop, i] = self.plants[i].torque_block(k0)[: stop - k0]
-        self.YH = np.empty((K, m, 6))
-        self.CT = np.empty((K, m))
-        self.TEL = {f.name: np.empty((K, m)) for f in self.batch.telemetry_fields}
+        self.YH = np.empty((m, K, 6))
+        self.CT = np.empty((m, K))
+        self.tel_names = [f.name for f in self.batch.telemetry_fields]
+        self.TEL = np.empty((m, K, len(self.tel_names)))
         self.XH: np.ndarray | None = None
         self.DH: np.ndarray | None = None
 
@@ -338,14 +340,14 @@ class _Lockstep:
         for i, p in enumerate(self.plants):
             p.reset(x0=None if x0 is None else x0[i], seed=None if seeds is None else seeds[i])
             self.Y[i] = p.measure()
-            self.X[i, 0] = p.state
+            self.X[0, i] = p.state
         self.phys.load(self.plants)
         self.thrust_last = self.Y[:, 4:6].copy()  # the thrust sensors before the first step
         self.batch.reset(self.Y)
 
     def _runaway(self, k: int, j: int) -> None:
         """End the running members whose state at step k is beyond the limits."""
-        x = self.X[:, k]
+        x = self.X[k]
         ok = np.less_equal(np.abs(x, out=self._abs), self.lim, out=self._ok)  # NaN: not ok
         if ok.all():
             return
@@ -359,7 +361,7 @@ class _Lockstep:
         mem, batch, Y, j = self.mem, self.batch, self.Y, self.j
         self._runaway(k, j)
         if k > 0:
-            Y[:, :4] = self.X[:, k]
+            Y[:, :4] = self.X[k]
             Y[:, 4:6] = self.thrust_last
             for i in self.noisy:
                 if mem.running[i]:
@@ -369,8 +371,8 @@ class _Lockstep:
         ct = (time.perf_counter() - t0) / max(1, mem.nrunning)
         if np.count_nonzero(batch.active) != mem.nrunning or not np.isfinite(U).all():
             self._failed(k, U)
-        self.YH[:, j] = Y
-        self.CT[:, j] = ct
+        self.YH[j] = Y
+        self.CT[j] = ct
         self._record(j)
         self.j = j + 1
         # An ended member's row: anything finite (its plant steps on, unrecorded).
@@ -395,32 +397,33 @@ class _Lockstep:
         """Keep the controllers' telemetry and estimates of instant j."""
         batch = self.batch
         tel = batch.telemetry_batch()
-        for name, column in self.TEL.items():
-            column[:, j] = tel[name]
+        row = self.TEL[j]
+        for f, name in enumerate(self.tel_names):
+            row[:, f] = tel[name]
         xh = batch.x_hat_batch
         if xh is not None:  # made at the first instant (j = 0), so every row is written
-            self.XH = np.empty((self.K, self.m, 4)) if self.XH is None else self.XH
-            self.XH[:, j] = xh
+            self.XH = np.empty((self.m, self.K, 4)) if self.XH is None else self.XH
+            self.XH[j] = xh
             dh = batch.d_hat_batch
             if dh is not None:
-                self.DH = np.empty((self.K, self.m, 2)) if self.DH is None else self.DH
-                self.DH[:, j] = dh
+                self.DH = np.empty((self.m, self.K, 2)) if self.DH is None else self.DH
+                self.DH[j] = dh
 
     def advance(self, k: int, steps: int) -> None:
         """Step all K plants from step k for ``steps`` steps under the held inputs."""
         phys, mem = self.phys, self.mem
         u = np.minimum(np.maximum(self.U, self.lo), self.hi)
-        self.UCMD[:, k : k + steps] = self.U[:, None]
-        self.UA[:, k : k + steps] = u[:, None]
+        self.UCMD[k : k + steps] = self.U
+        self.UA[k : k + steps] = u
         tau = None if self.TAU is None else self.TAU[k : k + steps]
         if steps == 1:
             phys.ctrl[:, self.c_ctrl] = u
             if tau is not None:
                 phys.qfrc[...] = tau[0]
             phys.sim.step()
-            self.X[:, k + 1, :2] = phys.qpos[:, self.qadr]
-            self.X[:, k + 1, 2:] = phys.qvel[:, self.dadr]
-            self.TH[:, k] = phys.sens[:, self.c_thrust]
+            self.X[k + 1, :, :2] = phys.qpos[:, self.qadr]
+            self.X[k + 1, :, 2:] = phys.qvel[:, self.dadr]
+            self.TH[k] = phys.sens[:, self.c_thrust]
         else:
             self._roll(k, steps, u, tau)
         if phys.bad.any():  # MuJoCo found a simulation unstable: that member ends
@@ -428,7 +431,7 @@ class _Lockstep:
             for i in np.flatnonzero(mem.running & phys.bad.any(axis=1)).tolist():
                 mem.end(i, k, self.j, f"t = {self.t_list[k]:.3f} s: {why}")
                 self.batch.retire(i)
-        self.thrust_last = self.TH[:, k + steps - 1]
+        self.thrust_last = self.TH[k + steps - 1]
 
     def _roll(self, k: int, steps: int, u: np.ndarray, tau: np.ndarray | None) -> None:
         """Advance ``steps`` > 1 steps in one batch rollout, recording each; check runaways."""
@@ -439,33 +442,62 @@ class _Lockstep:
             spec |= int(_S.mjSTATE_QFRC_APPLIED)
             ctl = np.concatenate([ctl, tau.transpose(1, 0, 2)], axis=2)
         out = phys.sim.rollout(steps, control=ctl, control_spec=spec, record=_RECORD)
-        self.X[:, k + 1 : k + 1 + steps, :2] = out["qpos"][:, :, self.qadr]
-        self.X[:, k + 1 : k + 1 + steps, 2:] = out["qvel"][:, :, self.dadr]
-        self.TH[:, k : k + steps] = out["sensordata"][:, :, self.c_thrust]
+        self.X[k + 1 : k + 1 + steps, :, :2] = out["qpos"][:, :, self.qadr].swapaxes(0, 1)
+        self.X[k + 1 : k + 1 + steps, :, 2:] = out["qvel"][:, :, self.dadr].swapaxes(0, 1)
+        self.TH[k : k + steps] = out["sensordata"][:, :, self.c_thrust].swapaxes(0, 1)
         for s in range(1, steps):  # runaway between instants ends a member there
             self._runaway(k + s, self.j)
 
-    def trajectory(self, i: int, meta: dict[str, object]) -> Trajectory:
-        """Member i's trajectory, laid out as ``run_closed_loop`` lays out a run."""
+    def trajectories(self, metas: Sequence[dict[str, object]] | None) -> list[Trajectory]:
+        """Return the members' trajectories, laid out as ``run_closed_loop`` lays out a run.
+
+        The time-major histories are turned member-major a block of members at a time: one
+        strided copy per record and block, whose rows are then each member's, contiguous.
+        """
         self.mem.stop_j[self.mem.running] = self.m
-        return _member(i, self, meta)
+        out = []
+        for i0 in range(0, self.K, _BLOCK):
+            i1 = min(self.K, i0 + _BLOCK)
+            block = {
+                name: None if a is None else np.ascontiguousarray(a[:, i0:i1].swapaxes(0, 1))
+                for name, a in (("X", self.X), ("TH", self.TH), ("UA", self.UA),
+                                ("UCMD", self.UCMD), ("TAU", self.TAU), ("YH", self.YH),
+                                ("CT", self.CT), ("TEL", self.TEL), ("XH", self.XH),
+                                ("DH", self.DH))
+            }  # fmt: skip
+            for i in range(i0, i1):
+                meta = metas[i] if metas is not None else {}
+                out.append(_member(i, self, meta, {k: _row(a, i - i0) for k, a in block.items()}))
+        return out
 
 
-def _member(i: int, run: _Lockstep, meta: dict[str, object]) -> Trajectory:
-    """Member i's trajectory from the batch's histories, as ``run_closed_loop`` lays it out."""
+_BLOCK = 64
+"""Members per block when the histories are turned member-major (64 rows of a record)."""
+
+
+def _row(a: np.ndarray | None, b: int) -> np.ndarray | None:
+    """Row b of a block, a copy: a trajectory kept must not hold its block alive."""
+    return None if a is None else a[b].copy()
+
+
+def _member(
+    i: int, run: _Lockstep, meta: dict[str, object], h: dict[str, np.ndarray | None]
+) -> Trajectory:
+    """Member i's trajectory from its rows ``h`` of the histories, as the per-run loop's."""
     n, m, plant, batch = run.n, run.m, run.plants[i], run.batch
-    # Copies: a trajectory kept must not hold the whole batch's histories alive.
-    xs = run.X[i]
+    xs = cast(np.ndarray, h["X"])
     x = xs[:n].copy()
     v = xs[:, 2:]
-    u_app = run.UA[i].copy()
+    u_app = cast(np.ndarray, h["UA"])
     qacc = (v[1:] - v[:-1]) / run.dt
+    tau_all = h["TAU"]
     tau = (
-        np.ascontiguousarray(run.TAU[:, i][:, plant.dof_adr])
-        if run.TAU is not None and plant.disturbances
+        np.ascontiguousarray(tau_all[:, plant.dof_adr])
+        if tau_all is not None and plant.disturbances
         else np.zeros((n, 2))
     )
-    tel = {k: a[i].copy() for k, a in run.TEL.items()}
+    tel_rows = cast(np.ndarray, h["TEL"])
+    tel = {k: tel_rows[:, f].copy() for f, k in enumerate(run.tel_names)}
     planner = isinstance(batch.members[0], Predictive)
     cost = None
     if planner:  # as the loop: the cost a controller declares as telemetry, else NaN
@@ -474,21 +506,21 @@ def _member(i: int, run: _Lockstep, meta: dict[str, object]) -> Trajectory:
         t=np.arange(n) * run.dt,
         x=x,
         r=run.r_member[i],
-        u_cmd=run.UCMD[i].copy(),
+        u_cmd=cast(np.ndarray, h["UCMD"]),
         u_applied=u_app,
-        thrust=run.TH[i].copy(),
+        thrust=cast(np.ndarray, h["TH"]),
         d_true=plant.disturbance_from(qacc, x, u_app),
         tau_ext=tau,
         ctrl_index=np.arange(m) * run.period,
-        y=run.YH[i].copy(),
-        compute_time_s=run.CT[i].copy(),
+        y=cast(np.ndarray, h["YH"]),
+        compute_time_s=cast(np.ndarray, h["CT"]),
         telemetry=tel,
         dt=run.dt,
         control_period_s=run.period * run.dt,
         meta={**meta, **run_facts(plant, batch.members[0])},
         telemetry_fields=batch.telemetry_fields,
-        x_hat=None if run.XH is None else run.XH[i].copy(),
-        d_hat=None if run.DH is None else run.DH[i].copy(),
+        x_hat=h["XH"],
+        d_hat=h["DH"],
         cost=cost,
     )
     failure = run.mem.failure[i]
