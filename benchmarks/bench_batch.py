@@ -240,12 +240,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=1000, help="N runs per controller")
     ap.add_argument(
-        "--batch", type=int, default=500,
-        help="plants per lockstep batch (a 10 s DOB-MPC batch of 100 holds ~0.3 GB of arrays)",
+        "--batch", type=int, default=250,
+        help="plants per lockstep batch (a 10 s DOB-MPC batch of 100 holds ~0.3 GB of records, "
+        "and as much again while its trajectories are made)",
     )  # fmt: skip
     ap.add_argument("--threads", type=int, default=2, help="cores to use")
     ap.add_argument(
-        "--mode", choices=("pool", "threads"), default="pool",
+        "--mode", choices=("pool", "threads"), default="threads",
         help="pool: one batch at a time on a rollout pool of --threads threads; threads: "
         "--threads batches at once, each stepping on its own Python thread",
     )  # fmt: skip
