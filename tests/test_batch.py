@@ -202,3 +202,43 @@ def test_a_pool_is_reused_across_batches():
         second = together(members, pool=pool)
     for a, b in zip(first, second, strict=True):
         assert worst_difference(a, b) == 0.0
+
+
+def test_each_simulation_of_a_batch_runs_on_its_own_plants_model_field_for_field():
+    import mujoco.batch
+
+    from trms_sim.batch import _Physics
+
+    # The truth: each plant's own compiled model (its mismatch applied by Plant).
+    plants = [m.plant() for m in study_members("dob_mpc", 3, 1.0)]
+    assert not np.array_equal(plants[0].model.body_mass, plants[1].model.body_mass)
+    phys = _Physics(plants, 1)
+    checked = 0
+    for i, p in enumerate(plants):
+        got = phys.sim.get_model(i)
+        for name in sorted(mujoco.batch.MODEL_FIELDS):
+            want = getattr(p.model, name, None) if "." not in name else None
+            if isinstance(want, np.ndarray):
+                assert np.array_equal(getattr(got, name), want), (i, name)
+                checked += 1
+        assert got.opt.timestep == p.model.opt.timestep
+    assert checked > 3 * 100  # most of MjModel's arrays, not a handful
+
+
+def test_a_batch_held_between_control_instants_under_gusts_equals_its_members():
+    # Control every 10 physics steps (run.control_period_s = 10 ms, the LQI designed for
+    # it): the batch rolls the plants 10 steps per call, with the gusts' torques changing
+    # within them, and checks runaways between instants.
+    members = []
+    for m in study_members("dob_mpc", 2, 5.0, replace={"type": "lqi"}):
+        data = resolved_config(m.exp, m.base_dir, [m.cc.name])
+        data["run"]["control_period_s"] = 0.01
+        members.append(Member(dump_toml(data), m.base_dir, None))
+    assert members[0].exp.control_period_steps == 10
+    singles = [alone(m) for m in members]
+    assert [t.status for t in singles] == ["ok", "ok"]
+    assert np.any(singles[0].tau_ext != 0)
+    batched = together(members, share=False)
+    for a, b in zip(batched, singles, strict=True):
+        assert len(a.ctrl_index) == 500
+        assert worst_difference(a, b) <= TOL

@@ -1,12 +1,15 @@
-"""`run_batch`: K closed loops in lockstep, the physics of all K in one `mujoco.rollout` call.
+"""`run_batch`: K closed loops in lockstep, the physics of all K in one MuJoCo call per step.
 
 K plants of one MJCF structure (each its own :class:`~trms_sim.plant.Plant`, so its own
 mismatch, sensor noise stream, disturbances and reference) advance together: per control
 instant the K controllers run as one :class:`~trms_sim.controller.ControllerBatch` call, then
-MuJoCo's rollout steps all K plants to the next instant on a persistent thread pool (one
-``MjData`` per thread). Each member's trajectory is what :func:`trms_sim.loop.run_closed_loop`
-gives for that plant and controller alone (to rounding: a vectorised controller sums in
-another order), and a member that diverges, or whose controller raises, ends alone.
+MuJoCo's own lockstep stepper, ``mujoco.batch.Batch``, steps all K plants to the next instant
+(one model with the fields the mismatch scales expanded per plant, the K states kept in its
+rows between calls, on ``nthread`` threads counting the caller's; it releases the GIL while it
+steps). Each member's trajectory is what :func:`trms_sim.loop.run_closed_loop` gives for that
+plant and controller alone (bit for bit where the batch's controller computes each member's
+products with the member's own BLAS calls, as the shipped vectorised ones do), and a member
+that diverges, or whose controller raises, ends alone.
 
 What the runner reads from the plant objects rather than re-deriving: their reset state and
 first measurement (:meth:`Plant.reset`, :meth:`Plant.measure`), their noise
@@ -67,7 +70,12 @@ class BatchResult:
 
 
 class LockstepPool:
-    """A persistent ``mujoco.rollout`` thread pool with one ``MjData`` per thread.
+    """The threads a batch steps on, and a persistent ``mujoco.rollout`` pool of as many.
+
+    :func:`run_batch` steps on ``nthread`` threads (its ``mujoco.batch.Batch``, made per
+    batch, counts the caller's among them; 0 or 1: the calling thread only, so that several
+    batches can run at once in Python threads). The ``rollout`` pool, with one ``MjData`` per
+    thread, is for callers that roll plants out themselves (the benchmark's floor).
 
     Args:
         model: a model of the plants' structure (the data are made from it).
@@ -321,13 +329,15 @@ class _Lockstep:
         self.TH = np.empty((n, K, 2))  # the thrust sensors over each step
         self.UA = np.empty((n, K, 2))  # the input applied (clipped)
         self.UCMD = np.empty((n, K, 2))
-        self.TAU = np.zeros((n, K, nv)) if self.disturbed else None
-        nblock = Plant.TORQUE_BLOCK_STEPS
-        for k0 in range(0, n, nblock) if self.TAU is not None else ():
-            # Each plant's own blocks, in its run's order (a random gust draws them in turn).
-            stop = min(n, k0 + nblock)
-            for i in self.disturbed:
-                self.TAU[k0:stop, i] = self.plants[i].torque_block(k0)[: stop - k0]
+        self.TAU: np.ndarray | None = None
+        if self.disturbed:
+            self.TAU = tau = np.zeros((n, K, nv))
+            nblock = Plant.TORQUE_BLOCK_STEPS
+            for k0 in range(0, n, nblock):
+                # Each plant's own blocks, in its run's order (a random gust draws them in turn).
+                stop = min(n, k0 + nblock)
+                for i in self.disturbed:
+                    tau[k0:stop, i] = self.plants[i].torque_block(k0)[: stop - k0]
         self.YH = np.empty((m, K, 6))
         self.CT = np.empty((m, K))
         self.tel_names = [f.name for f in self.batch.telemetry_fields]
