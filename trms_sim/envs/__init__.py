@@ -31,11 +31,13 @@ from trms_sim.envs.trms_env import (
     TRMSEnv,
     episode_steps,
 )
+from trms_sim.envs.vector import TRMSVectorEnv
 
 __all__ = [
     "ENV_ID",
     "RIG_ENV_ID",
     "TRMSEnv",
+    "TRMSVectorEnv",
     "OBSERVATION_LABELS",
     "DEFAULT_CONFIG",
     "RIG_DEFAULT_CONFIG",
@@ -65,6 +67,7 @@ def register_envs() -> None:
         gymnasium.register(
             id=ENV_ID,
             entry_point="trms_sim.envs.trms_env:TRMSEnv",
+            vector_entry_point="trms_sim.envs.vector:TRMSVectorEnv",
             max_episode_steps=episode_steps(DEFAULT_CONFIG),
         )
     if RIG_ENV_ID not in gymnasium.registry:

@@ -89,11 +89,23 @@ class TrackingReward:
         """Return the rate term κ1 (Δu1/s1)² + κ2 (Δu2/s2)² of a change ``du`` of the action."""
         k1, k2 = self.rate_weights
         s1, s2 = (hi - lo for lo, hi in zip(self.u_low, self.u_high, strict=True))
-        return k1 * (du[0] / s1) ** 2 + k2 * (du[1] / s2) ** 2
+        # Squares as products, not ``** 2``: Python's float power is libm's pow, which can
+        # differ from the product in the last bit, and the vector env's arrays multiply.
+        d1, d2 = du[0] / s1, du[1] / s2
+        return k1 * (d1 * d1) + k2 * (d2 * d2)
 
     def step_reward(self, mean_physics_cost: float, du: Sequence[float]) -> float:
         """Return one env step's reward in [−1, 0] from its mean c_i and its action change."""
         return -(mean_physics_cost + self.rate_cost(du)) / self.total_weight
+
+    def step_rewards(self, mean_physics_cost: np.ndarray, du: np.ndarray) -> np.ndarray:
+        """Return :meth:`step_reward` of K env steps, (K,), from (K,) costs and (K, 2) changes.
+
+        The same floating-point operations in the same order: bit for bit the scalar's.
+        """
+        d = np.asarray(du, dtype=float)
+        out: np.ndarray = -(mean_physics_cost + self.rate_cost(d.T)) / self.total_weight
+        return out
 
     def episode_rewards(
         self,

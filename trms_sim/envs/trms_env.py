@@ -277,13 +277,17 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         ``info["y_reset"]`` is the sensor read the loop hands a controller's ``reset`` before
         the first step, taken (as the loop takes it) just before the observation's read.
         """
-        super().reset(seed=seed)
-        if seed is not None:
-            run_seed = int(seed)
-        else:  # np_random: seeded from OS entropy if the env never was (Gymnasium's rule)
-            run_seed = int(self.np_random.integers(0, 2**31 - 1))
+        run_seed = self._run_seed(seed)
         x0 = None if not options or options.get("x0") is None else options["x0"]
         return self._start(run_seed, x0)
+
+    def _run_seed(self, seed: int | None) -> int:
+        """Seed ``np_random`` as ``gym.Env.reset`` does; return the episode's run seed."""
+        super().reset(seed=seed)
+        if seed is not None:
+            return int(seed)
+        # np_random: seeded from OS entropy if the env never was (Gymnasium's rule).
+        return int(self.np_random.integers(0, 2**31 - 1))
 
     def _start(self, run_seed: int, x0: Any) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode with run seed ``run_seed`` from ``x0`` (None: the config's)."""
