@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -85,7 +86,7 @@ class TrackingReward:
             + p2 * a[1] * a[1]
         )
 
-    def rate_cost(self, du: Sequence[float]) -> float:
+    def rate_cost(self, du: Sequence[float] | np.ndarray) -> Any:
         """Return the rate term κ1 (Δu1/s1)² + κ2 (Δu2/s2)² of a change ``du`` of the action."""
         k1, k2 = self.rate_weights
         s1, s2 = (hi - lo for lo, hi in zip(self.u_low, self.u_high, strict=True))
@@ -96,7 +97,7 @@ class TrackingReward:
 
     def step_reward(self, mean_physics_cost: float, du: Sequence[float]) -> float:
         """Return one env step's reward in [−1, 0] from its mean c_i and its action change."""
-        return -(mean_physics_cost + self.rate_cost(du)) / self.total_weight
+        return float(-(mean_physics_cost + self.rate_cost(du)) / self.total_weight)
 
     def step_rewards(self, mean_physics_cost: np.ndarray, du: np.ndarray) -> np.ndarray:
         """Return :meth:`step_reward` of K env steps, (K,), from (K,) costs and (K, 2) changes.

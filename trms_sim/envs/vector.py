@@ -444,8 +444,8 @@ def _masked(info: dict[str, Any], idx: np.ndarray) -> dict[str, Any]:
         mask = np.zeros(len(value), dtype=bool)
         mask[idx] = True
         fill = None if value.dtype == object else 0
-        value = np.where(mask.reshape(-1, *[1] * (value.ndim - 1)), value, fill)
-        out[key], out[f"_{key}"] = value.astype(info[key].dtype, copy=False), mask
+        kept = np.asarray(np.where(mask.reshape(-1, *[1] * (value.ndim - 1)), value, fill))
+        out[key], out[f"_{key}"] = kept.astype(value.dtype, copy=False), mask
     return out
 
 
