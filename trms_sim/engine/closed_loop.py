@@ -137,7 +137,7 @@ class ClosedLoop:
         self._on_step = on_step
         self._begin()
 
-    def _begin(self) -> None:
+    def _begin(self, keep_views: bool = False) -> None:
         """Set the run's own state to t = 0 (the plant already reset), and read the state."""
         self.status = "ok"
         self.failure: str | None = None
@@ -153,7 +153,8 @@ class ClosedLoop:
         self._t_sensed = 0.0
         self._finished: Trajectory | None = None
         self._ch = Chunk(0, 0)
-        self._views = self._fast_views()
+        if not keep_views:
+            self._views = self._fast_views()
         self._read_state()
 
     def restart(
@@ -180,8 +181,11 @@ class ClosedLoop:
         self.y_reset = self.plant.measure()
         if self.controller is not None:
             self.controller.reset(self.y_reset)
+        # The views bound for _hold are the same plant's, limits and sizes: kept unless the
+        # hook changed (rebinding them is a fifth of an env reset's own cost).
+        keep = on_step is self._on_step
         self._on_step = on_step
-        self._begin()
+        self._begin(keep_views=keep)
 
     def _read_contract(self, controller: Controller | None) -> None:
         """Read the controller's contract once: its telemetry and which protocols it has."""
@@ -338,19 +342,15 @@ class ClosedLoop:
 
     def _read_state(self) -> None:
         """Keep the state at step ``self.k`` (the first step of a chunk) and check it."""
-        buf = self.plant.buffers
-        qp_k = buf.qpos.tolist()
-        qv_k = buf.qvel.tolist()
+        _, views, _, _, adr, lims, _ = self._views  # bound once: this runs at every reset
+        qp_k = views[0].tolist()
+        qv_k = views[1].tolist()
         self._ch.qp.extend(qp_k)
         self._ch.qv.extend(qv_k)
-        x = [qp_k[int(i)] for i in self.plant.qpos_adr] + [qv_k[int(i)] for i in self.plant.dof_adr]
-        lim = self.limits
-        if not (
-            abs(x[0]) <= lim.max_abs_x1_rad
-            and abs(x[1]) <= lim.max_abs_x2_rad
-            and abs(x[2]) <= lim.max_abs_rate_rad_s
-            and abs(x[3]) <= lim.max_abs_rate_rad_s
-        ):
+        i1, i2, j3, j4 = adr
+        lim1, lim2, limv = lims
+        x1, x2, x3, x4 = x = [qp_k[i1], qp_k[i2], qv_k[j3], qv_k[j4]]
+        if not (abs(x1) <= lim1 and abs(x2) <= lim2 and abs(x3) <= limv and abs(x4) <= limv):
             self._runaway(self.k, x)
 
     def _runaway(self, k: int, x: list[float]) -> None:

@@ -155,12 +155,12 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         if isinstance(config, Experiment):
             if overrides:
                 raise ValueError("overrides apply to a config file, not to an Experiment")
-            self.experiment = config
+            self._experiment = config
             self.base_dir = Path(base_dir) if base_dir is not None else Path(".")
         else:
             # A shipped experiment's name ("gust") works as on the command line, from any folder.
             path = experiment_path(config)
-            self.experiment, _ = load_experiment(path, list(overrides))
+            self._experiment, _ = load_experiment(path, list(overrides))
             self.base_dir = Path(base_dir) if base_dir is not None else path.parent
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} unknown; allowed: None, 'rgb_array'")
@@ -169,8 +169,8 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"dtype must be float32 or float64, got {self.dtype}")
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
-        exp = self.experiment
-        self._config_seed = exp.run.seed
+        exp = self._experiment
+        self._run_seed_now = self._config_seed = exp.run.seed
         self._seeded = _seed_dependent(exp)
         self.plant = build_plant(exp, self.base_dir)
         self.dt = self.plant.timestep
@@ -199,6 +199,7 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         self._u_prev = [0.0, 0.0]  # the previous clipped action (the engine starts at rest)
         self._episode: tuple[int, Any] | None = None  # (run seed, x0) of the current episode
         self._actions: list[tuple[float, float]] = []  # its actions so far (for a copy)
+        self._integrand = self._reward_integrand()  # rebuilt only with the references
         self.recorder_factory: Callable[[], Sink] | None = None
         """Called at every reset for a sink that records the episode live (RecordEpisode)."""
 
@@ -240,15 +241,14 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         its length, so a reused gust would not reproduce a fresh run. The measurement noise
         is reseeded by the engine's plant reset.
         """
-        exp = self.experiment.model_copy(
-            update={"run": self.experiment.run.model_copy(update={"seed": int(seed)})}
-        )
-        self.experiment = exp
+        self._run_seed_now = int(seed)
         if not self._seeded:
-            return
+            return  # the config with this seed is made when asked for (``experiment``)
+        exp = self.experiment
         self.plant.disturbances = tuple(build_disturbances(exp, self.base_dir))
         self._references = build_references(exp, self.base_dir)
         self._set_references()
+        self._integrand = self._reward_integrand()
 
     def _set_references(self) -> None:
         # Also at the episode's end, for the last observation; checked as the engine checks.
@@ -257,12 +257,25 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _measurement_seed(self) -> int:
         """Return the noise seed of the current run seed, as ``build_plant`` derives it."""
-        own = self.experiment.plant.measurement.seed
+        own = self._experiment.plant.measurement.seed
         if own is not None:
             return own
         if not self.plant.measurement.active:
             return 0  # no noise to seed (and SeedSequence costs ~0.1 ms of a reset)
-        return derived_seed(self.experiment.run.seed, 0)
+        return derived_seed(self._run_seed_now, 0)
+
+    @property
+    def experiment(self) -> Experiment:
+        """The validated config with the current episode's run seed (made when first read).
+
+        A reset only notes the seed: copying the pydantic config costs ~0.05 ms, half of
+        what a reset may cost beyond the model's own.
+        """
+        exp = self._experiment
+        if exp.run.seed != self._run_seed_now:
+            run = exp.run.model_copy(update={"seed": self._run_seed_now})
+            exp = self._experiment = exp.model_copy(update={"run": run})
+        return exp
 
     # ------------------------------------------------------------------------ gym API
     def reset(
@@ -302,7 +315,7 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
                 start,
                 seed=self._measurement_seed(),
                 references=(lambda t: self._r[: len(t)]) if self._seeded else None,
-                on_step=self._reward_integrand(),
+                on_step=self._integrand,
             )
             self.loop = spare
         else:
@@ -318,7 +331,7 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
                 sinks=sinks,
                 chunk_s=self.experiment.recording.chunk_s,
                 meta=self._meta() if sinks else None,
-                on_step=self._reward_integrand(),
+                on_step=self._integrand,
             )
         y_reset = self.loop.y_reset.copy()
         self._k = 0
