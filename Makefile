@@ -103,10 +103,12 @@ notebook: $(STAMP)
 
 # The sweep benchmark first, so that its sweep overhead joins this run's targets (one run,
 # one commit); the lockstep batches against the mujoco.rollout floor
-# (benchmarks/results/bench_batch.json); then everything else.
+# (benchmarks/results/bench_batch.json); the native vector env and the env reset against
+# their peers (benchmarks/results/bench_env_vector.json); then everything else.
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.bench_sweep
 	$(BIN)/python -m benchmarks.bench_batch
+	$(BIN)/python -m benchmarks.bench_env --vector-out benchmarks/results/bench_env_vector.json
 	$(BIN)/python -m benchmarks.run --out benchmarks/results.json --docs docs/performance.md
 
 bench-quick: $(STAMP)

@@ -4,6 +4,7 @@ Usage, from the repository root::
 
     python -m benchmarks.bench_env                       # prints the table
     python -m benchmarks.bench_env --out benchmarks/results/bench_env.json
+    python -m benchmarks.bench_env --vector-out benchmarks/results/bench_env_vector.json
 
 Per control period (one physics step, the paper's setting, and five), three ways to advance
 the same plant of ``experiments/paper_step.toml`` under a constant input:
@@ -19,11 +20,17 @@ Repeats are interleaved so that drifting machine load spreads over all three; th
 the per-period times are reported, and the overhead is env − plant.
 
 Also, side by side in the same run: ``TRMSEnv.reset()`` against the model's own reset
-(``Plant.reset``) and against Gymnasium's ``InvertedPendulum-v5`` reset; and the steps per
-second of a synchronous vector env of 64 copies (``gymnasium.make_vec(..., "sync")``) of the
-TRMS env (its default 10 ms step, 10 physics steps) and of ``InvertedPendulum-v5`` (2 physics
-steps per env step). Gymnasium's MuJoCo envs import ``imageio`` for rendering only; where it
-is missing a stand-in module lets them load (nothing here renders).
+(``Plant.reset()`` to the keyframe, and ``Plant.reset(x0, seed)``, the call the env makes) and
+against Gymnasium's ``InvertedPendulum-v5`` reset; and the env steps per second of vector envs
+of 64 copies, interleaved: the TRMS's native vector env (``TRMSVectorEnv``, what
+``gymnasium.make_vec("trms_sim/TRMS-v0", 64)`` gives: one ``mujoco.rollout`` call per step),
+Gymnasium's ``SyncVectorEnv`` of 64 single TRMS envs (``vectorization_mode="sync"``), both at
+the default 10 ms step (10 physics steps), and Gymnasium's own MuJoCo envs as
+``gymnasium.make_vec`` makes them: ``InvertedPendulum-v5`` (2 physics steps per env step)
+and ``HalfCheetah-v5`` (5). ``--vector-out`` runs only this comparison and writes it for
+docs/performance.md (``python -m benchmarks.run --from-json ...`` copies it in).
+Gymnasium's MuJoCo envs import ``imageio`` for rendering only; where it is missing a stand-in
+module lets them load (nothing here renders).
 """
 
 from __future__ import annotations
@@ -130,7 +137,7 @@ def _gymnasium_mujoco() -> bool:
     import importlib.util
     import types
 
-    if importlib.util.find_spec("imageio") is None:
+    if "imageio" not in sys.modules and importlib.util.find_spec("imageio") is None:
         sys.modules.setdefault("imageio", types.ModuleType("imageio"))
     try:
         import gymnasium as gym
@@ -141,36 +148,108 @@ def _gymnasium_mujoco() -> bool:
     return True
 
 
-def run_reset_and_vector(calls: int = 200, repeats: int = 5, k: int = 64, steps: int = 100) -> dict:
-    """Return reset times [s] and K-copy sync vector-env steps per second, with their peers."""
+def _reset_times(calls: int, repeats: int) -> dict[str, float]:
+    """Return the median reset times [s]: the env, the model's own reset both ways, a peer."""
     import gymnasium as gym
 
-    from trms_sim.envs import ENV_ID, TRMSEnv
+    from trms_sim.envs import TRMSEnv
 
     env = TRMSEnv(ROOT / "experiments" / "paper_step.toml")
     env.reset(seed=0)
-    out: dict[str, Any] = {
-        "reset_s": {
-            "env": _median_call_s(env.reset, calls, repeats),
-            "plant_reset": _median_call_s(env.plant.reset, calls, repeats),
-        },
-        "vector": {"num_envs": k, "steps": steps},
+    plant, x0, seed = env.plant, env.x0, env._measurement_seed()
+    out = {
+        "env": _median_call_s(env.reset, calls, repeats),
+        "plant_reset": _median_call_s(plant.reset, calls, repeats),
+        # The call the env makes: the config's initial state and the episode's noise seed.
+        "plant_reset_x0": _median_call_s(lambda: plant.reset(x0=x0, seed=seed), calls, repeats),
     }
-    over = ["run.max_abs_x2_rad=1e3", "run.max_abs_rate_rad_s=1e6"]  # no episode ends
-    envs: dict[str, tuple[str, dict[str, Any], int]] = {"trms": (ENV_ID, {"overrides": over}, 2)}
     if _gymnasium_mujoco():
         peer = gym.make("InvertedPendulum-v5").unwrapped
         peer.reset(seed=0)
-        out["reset_s"]["inverted_pendulum"] = _median_call_s(peer.reset, calls, repeats)
-        envs["inverted_pendulum"] = ("InvertedPendulum-v5", {}, 1)
-    for name, (env_id, kwargs, dim) in envs.items():
-        vec = gym.make_vec(env_id, k, vectorization_mode="sync", vector_kwargs=None, **kwargs)
-        vec.reset(seed=0)
-        a = np.zeros((k, dim), dtype=np.float32)
-        per = _median_call_s(lambda vec=vec, a=a: vec.step(a), steps, repeats)
-        out["vector"][f"{name}_steps_per_s"] = k / per
-        vec.close()
+        out["inverted_pendulum"] = _median_call_s(peer.reset, calls, repeats)
     return out
+
+
+# name: (Gymnasium id, make_vec keywords, action size)
+_OVER = ["run.max_abs_x2_rad=1e3", "run.max_abs_rate_rad_s=1e6"]  # no TRMS episode ends
+VECTOR_ENVS: dict[str, tuple[str, dict[str, Any], int]] = {
+    "trms_native": ("trms_sim/TRMS-v0", {"vectorization_mode": "vector_entry_point"}, 2),
+    "trms_sync": ("trms_sim/TRMS-v0", {"vectorization_mode": "sync"}, 2),
+    "inverted_pendulum": ("InvertedPendulum-v5", {}, 1),
+    "half_cheetah": ("HalfCheetah-v5", {}, 6),
+}
+"""The vector envs timed side by side: the TRMS native and as Gymnasium's SyncVectorEnv of
+single envs, and Gymnasium's own MuJoCo envs as ``gymnasium.make_vec`` makes them."""
+
+
+def run_vector(k: int = 64, steps: int = 100, repeats: int = 5) -> dict[str, Any]:
+    """Return the env steps per second of K-copy vector envs, timed interleaved in one run.
+
+    Each repeat steps every vector env ``steps`` times under zero actions, one env after the
+    other, so that drifting load spreads over all; the median repeat is reported.
+    """
+    import gymnasium as gym
+
+    import trms_sim.envs  # noqa: F401 - registers the TRMS ids
+
+    peers = _gymnasium_mujoco()
+    names = [n for n in VECTOR_ENVS if n.startswith("trms") or peers]
+    vecs, acts = {}, {}
+    for name in names:
+        env_id, kwargs, dim = VECTOR_ENVS[name]
+        extra: dict[str, Any] = {"overrides": _OVER} if name.startswith("trms") else {}
+        vecs[name] = gym.make_vec(env_id, k, **kwargs, **extra)
+        vecs[name].reset(seed=0)
+        acts[name] = np.zeros((k, dim), dtype=np.float32)
+    times: dict[str, list[float]] = {n: [] for n in names}
+    for _ in range(repeats):
+        for name in names:
+            vec, a = vecs[name], acts[name]
+            times[name].append(_median_call_s(lambda vec=vec, a=a: vec.step(a), steps, 1))
+    for vec in vecs.values():
+        vec.close()
+    per = {n: statistics.median(t) for n, t in times.items()}
+    return {
+        "num_envs": k,
+        "steps": steps,
+        "repeats": repeats,
+        "steps_per_s": {n: k / v for n, v in per.items()},
+        "envs": {n: {"id": VECTOR_ENVS[n][0], **VECTOR_ENVS[n][1]} for n in names},
+    }
+
+
+def run_reset_and_vector(calls: int = 200, repeats: int = 5, k: int = 64, steps: int = 100) -> dict:
+    """Return reset times [s] and K-copy vector-env steps per second, with their peers."""
+    vec = run_vector(k, steps, repeats)
+    sps = vec["steps_per_s"]
+    return {
+        "reset_s": _reset_times(calls, repeats),
+        "vector": {
+            "num_envs": k,
+            "steps": steps,
+            "trms_steps_per_s": sps["trms_sync"],
+            "trms_native_steps_per_s": sps["trms_native"],
+            **{f"{n}_steps_per_s": v for n, v in sps.items() if not n.startswith("trms")},
+        },
+    }
+
+
+def run_vector_doc(k: int, steps: int, repeats: int, calls: int) -> dict[str, Any]:
+    """Return the standalone vector-env and reset benchmark, with its machine and load."""
+    import os
+
+    from benchmarks.common import environment
+
+    load0 = list(os.getloadavg())
+    doc: dict[str, Any] = {
+        "machine": environment("python -m benchmarks.bench_env --vector-out ..."),
+        "reset_s": _reset_times(calls, repeats),
+        "reset_calls": calls,
+        "vector": run_vector(k, steps, repeats),
+    }
+    doc["machine"]["load_average_start"] = load0
+    doc["machine"]["load_average_end"] = list(os.getloadavg())
+    return doc
 
 
 def run_env(settings: Settings, log: Log) -> dict:
@@ -198,7 +277,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=2000, help="env steps per timed repeat")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--out", type=Path, default=None, help="write the results here (JSON)")
+    ap.add_argument(
+        "--vector-out",
+        type=Path,
+        default=None,
+        help="only the reset and 64-copy vector-env comparison, written here (JSON)",
+    )
     args = ap.parse_args(argv)
+    if args.vector_out is not None:
+        doc = run_vector_doc(64, args.steps if args.steps != 2000 else 200, args.repeats, 500)
+        for name, v in doc["reset_s"].items():
+            print(f"reset {name}: {v * 1e3:.4f} ms")
+        for name, v in doc["vector"]["steps_per_s"].items():
+            print(f"vector {name}: {v:.0f} env steps/s")
+        args.vector_out.parent.mkdir(parents=True, exist_ok=True)
+        args.vector_out.write_text(json.dumps(doc, indent=2))
+        return 0
     res = run(args.steps, args.repeats)
     print(f"{'period':>6} {'plant µs':>9} {'env µs':>8} {'make() µs':>10} {'overhead µs':>12}")
     for p in res["periods"]:

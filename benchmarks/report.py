@@ -482,8 +482,82 @@ def _env_reset_vector(rv: dict[str, Any] | None) -> str:
             _f(v.get("inverted_pendulum_steps_per_s"), "{:.0f}"),
         ),
     ]
+    if "trms_native_steps_per_s" in v:
+        rows.append(
+            (
+                f"native vector env, {v['num_envs']} copies [env steps/s]",
+                _f(v["trms_native_steps_per_s"], "{:.0f}"),
+                "-",
+                "-",
+            )
+        )
     head = ["", "TRMSEnv (10 ms step)", "Plant.reset (the model's own)", "InvertedPendulum-v5"]
     return "\n\n" + markdown_table(head, rows)
+
+
+_VECTOR_NAMES = {
+    "trms_native": "TRMS, native (`TRMSVectorEnv`, `make_vec` default)",
+    "trms_sync": 'TRMS, `SyncVectorEnv` of single envs (`vectorization_mode="sync"`)',
+    "inverted_pendulum": "Gymnasium `InvertedPendulum-v5` (`make_vec`)",
+    "half_cheetah": "Gymnasium `HalfCheetah-v5` (`make_vec`)",
+}
+
+
+def vector_env_block(doc: dict[str, Any]) -> str:
+    """The native vector env and the env reset against their floors and peers, one run."""
+    v = doc.get("vector_env") or {}
+    if not v.get("available"):
+        return (
+            "No vector-env results found; run `python -m benchmarks.bench_env "
+            "--vector-out benchmarks/results/bench_env_vector.json`."
+        )
+    vec, r, mc = v["vector"], v["reset_s"], v.get("machine", {})
+    sps = vec["steps_per_s"]
+    native = sps.get("trms_native")
+    rows = [
+        (
+            _VECTOR_NAMES.get(n, n),
+            _f(x, "{:.0f}"),
+            "-" if native is None else _f(native / x, "{:.2f}"),
+        )
+        for n, x in sps.items()
+    ]
+    head = [f"{vec['num_envs']} copies", "env steps/s", "native TRMS / this"]
+    reset_rows = [
+        ("`TRMSEnv.reset()`", _f(r["env"] * 1e3, "{:.4f}"), "-"),
+        (
+            "`Plant.reset()` (keyframe)",
+            _f(r["plant_reset"] * 1e3, "{:.4f}"),
+            _f((r["env"] - r["plant_reset"]) * 1e3, "{:.4f}"),
+        ),
+        (
+            "`Plant.reset(x0, seed)` (the env's call)",
+            _f(r["plant_reset_x0"] * 1e3, "{:.4f}"),
+            _f((r["env"] - r["plant_reset_x0"]) * 1e3, "{:.4f}"),
+        ),
+    ]
+    if "inverted_pendulum" in r:
+        reset_rows.append(
+            ("`InvertedPendulum-v5` reset", _f(r["inverted_pendulum"] * 1e3, "{:.4f}"), "-")
+        )
+    la0, la1 = mc.get("load_average_start", [0])[0], mc.get("load_average_end", [0])[0]
+    note = (
+        f"<sub>Copied from `{v['path']}` (written by `python -m benchmarks.bench_env "
+        f"--vector-out {v['path']}`, one process, every number of both tables in the same run: "
+        f"{vec['repeats']} interleaved repeats of {vec['steps']} steps under zero actions, median; "
+        f"resets: median of {vec['repeats']} × {v.get('reset_calls', '-')} calls), commit "
+        f"{mc.get('commit')}, {mc.get('date', '')}; {mc.get('cpu')}, {mc.get('cores')} cores; "
+        f"1-min load average {la0:.1f} at the start, {la1:.1f} at the end (shared machine). "
+        "The TRMS envs step 10 physics steps per env step (10 ms), InvertedPendulum-v5 2 and "
+        "HalfCheetah-v5 5.</sub>"
+    )
+    return (
+        markdown_table(head, rows)
+        + "\n\n"
+        + markdown_table(["reset", "median [ms]", "TRMSEnv.reset − this [ms]"], reset_rows)
+        + "\n\n"
+        + note
+    )
 
 
 def profile_block(doc: dict[str, Any]) -> str:
@@ -829,6 +903,7 @@ BLOCKS = {
     "perf-recording": recording_block,
     "perf-predictions": predictions_block,
     "perf-env": env_block,
+    "perf-vector-env": vector_env_block,
     "perf-profile": profile_block,
     "perf-scaling": scaling_block,
     "perf-e2e": e2e_block,

@@ -88,6 +88,18 @@ def _sweep_results() -> dict[str, Any]:
     }
 
 
+def _vector_env_results() -> dict[str, Any]:
+    """Return the vector-env benchmark's last results (``bench_env --vector-out``), if present."""
+    path = ROOT / "benchmarks" / "results" / "bench_env_vector.json"
+    if not path.exists():
+        return {"available": False, "path": str(path.relative_to(ROOT))}
+    try:
+        doc: dict[str, Any] = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        return {"available": False, "error": str(exc)}
+    return {"available": True, "path": str(path.relative_to(ROOT)), **doc}
+
+
 def _environment_with_blas(command: str, blas: int | None) -> tuple[dict[str, Any], int | None]:
     """Return the run's environment record and the BLAS pool's default thread count (None: no
     pool the benchmarks can limit, so the BLAS check is skipped)."""
@@ -151,6 +163,7 @@ def run_all(settings: Settings, blas: int | None, command: str, log: Log = _log)
     doc["memory"] = section("memory", lambda: run_memory(settings, log))
     doc["e2e"] = section("e2e", lambda: run_e2e(settings, log))
     doc["sweeps"] = _sweep_results()
+    doc["vector_env"] = _vector_env_results()
     doc["targets"] = section("targets", lambda: evaluate(doc), [])
     doc["failed_sections"] = failed
     env["load_average_end"] = list(os.getloadavg())
@@ -190,6 +203,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         commit = (doc.get("sweeps") or {}).get("machine", {}).get("commit")
         if fresh.get("available") and fresh.get("machine", {}).get("commit") == commit:
             doc["sweeps"] = fresh
+        doc["vector_env"] = _vector_env_results()  # a copy of its own file, as the sweeps
         doc["targets"] = evaluate(doc)  # the targets' wording may be newer than the file
         write_docs(doc, args.docs or ROOT / "docs" / "performance.md")
         return doc

@@ -32,7 +32,8 @@ def _pair(k: int, **kwargs):
 
 def _differences(a, b) -> list[str]:
     names = ["obs", "rewards", "terminations", "truncations"]
-    out = [n for n, x, y in zip(names, a[:4], b[:4]) if not data_equivalence(x, y, exact=True)]
+    pairs = zip(names, a[:4], b[:4], strict=True)
+    out = [n for n, x, y in pairs if not data_equivalence(x, y, exact=True)]
     info_a, info_b = a[-1], b[-1]
     for key in sorted(set(info_a) | set(info_b)):
         if not data_equivalence(info_a.get(key), info_b.get(key), exact=True):
