@@ -3,7 +3,9 @@
 Importing this package registers ``trms_sim/TRMS-v0`` (:class:`TRMSEnv` on the paper step) and
 ``trms_sim/TRMSRig-v0`` (the same on the rig plant, ``experiments/rig_step.toml``); both take
 ``config=`` for any other experiment: a TOML file, or a shipped experiment's name as
-``trms run`` takes them (``config="gust"``, from any folder). Gymnasium 1.x has
+``trms run`` takes them (``config="gust"``, from any folder).
+``gymnasium.make_vec("trms_sim/TRMS-v0", num_envs=K)`` gives the native vector env
+:class:`TRMSVectorEnv` (K plants in lockstep on ``mujoco.rollout``). Gymnasium 1.x has
 no plugin entry points any more (0.26-0.29 had the ``gymnasium.envs`` group); its
 ``module:id`` form imports the package itself, so without an import either works::
 
