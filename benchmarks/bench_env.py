@@ -149,7 +149,11 @@ def _gymnasium_mujoco() -> bool:
 
 
 def _reset_times(calls: int, repeats: int) -> dict[str, float]:
-    """Return the median reset times [s]: the env, the model's own reset both ways, a peer."""
+    """Return the median reset times [s]: the env, the model's own reset both ways, a peer.
+
+    Interleaved: each repeat times ``calls`` calls of each in turn, so drifting load spreads
+    over all of them.
+    """
     import gymnasium as gym
 
     from trms_sim.envs import TRMSEnv
@@ -157,17 +161,21 @@ def _reset_times(calls: int, repeats: int) -> dict[str, float]:
     env = TRMSEnv(ROOT / "experiments" / "paper_step.toml")
     env.reset(seed=0)
     plant, x0, seed = env.plant, env.x0, env._measurement_seed()
-    out = {
-        "env": _median_call_s(env.reset, calls, repeats),
-        "plant_reset": _median_call_s(plant.reset, calls, repeats),
+    calls_of: dict[str, Any] = {
+        "env": env.reset,
+        "plant_reset": plant.reset,
         # The call the env makes: the config's initial state and the episode's noise seed.
-        "plant_reset_x0": _median_call_s(lambda: plant.reset(x0=x0, seed=seed), calls, repeats),
+        "plant_reset_x0": lambda: plant.reset(x0=x0, seed=seed),
     }
     if _gymnasium_mujoco():
         peer = gym.make("InvertedPendulum-v5").unwrapped
         peer.reset(seed=0)
-        out["inverted_pendulum"] = _median_call_s(peer.reset, calls, repeats)
-    return out
+        calls_of["inverted_pendulum"] = peer.reset
+    times: dict[str, list[float]] = {n: [] for n in calls_of}
+    for _ in range(repeats):
+        for name, f in calls_of.items():
+            times[name].append(_median_call_s(f, calls, 1))
+    return {n: statistics.median(t) for n, t in times.items()}
 
 
 # name: (Gymnasium id, make_vec keywords, action size)
@@ -201,11 +209,13 @@ def run_vector(k: int = 64, steps: int = 100, repeats: int = 5) -> dict[str, Any
         vecs[name] = gym.make_vec(env_id, k, **kwargs, **extra)
         vecs[name].reset(seed=0)
         acts[name] = np.zeros((k, dim), dtype=np.float32)
-    times: dict[str, list[float]] = {n: [] for n in names}
+    calls = {n: (lambda vec=vecs[n], a=acts[n]: vec.step(a)) for n in names}
+    # The floor: the native env's own rollout call alone, the physics of one env step of all K.
+    calls["trms_rollout_floor"] = _rollout_call(vecs["trms_native"].unwrapped)
+    times: dict[str, list[float]] = {n: [] for n in calls}
     for _ in range(repeats):
-        for name in names:
-            vec, a = vecs[name], acts[name]
-            times[name].append(_median_call_s(lambda vec=vec, a=a: vec.step(a), steps, 1))
+        for name, f in calls.items():
+            times[name].append(_median_call_s(f, steps, 1))
     for vec in vecs.values():
         vec.close()
     per = {n: statistics.median(t) for n, t in times.items()}
@@ -216,6 +226,14 @@ def run_vector(k: int = 64, steps: int = 100, repeats: int = 5) -> dict[str, Any
         "steps_per_s": {n: k / v for n, v in per.items()},
         "envs": {n: {"id": VECTOR_ENVS[n][0], **VECTOR_ENVS[n][1]} for n in names},
     }
+
+
+def _rollout_call(env: Any) -> Any:
+    """Return a call of ``mujoco.rollout`` alone as the native env makes it per env step."""
+    from trms_sim.lockstep import rollout_steps
+
+    state = env.STATE.copy()  # the same start every call: no drift away from rest
+    return lambda: rollout_steps(env.pool, env._models, state, env._CTRL, env._S, env._D)
 
 
 def run_reset_and_vector(calls: int = 200, repeats: int = 5, k: int = 64, steps: int = 100) -> dict:

@@ -500,6 +500,7 @@ _VECTOR_NAMES = {
     "trms_sync": 'TRMS, `SyncVectorEnv` of single envs (`vectorization_mode="sync"`)',
     "inverted_pendulum": "Gymnasium `InvertedPendulum-v5` (`make_vec`)",
     "half_cheetah": "Gymnasium `HalfCheetah-v5` (`make_vec`)",
+    "trms_rollout_floor": "floor: the native env's `mujoco.rollout` call alone (64 × 10 steps)",
 }
 
 
