@@ -166,6 +166,33 @@ def test_docs_blocks_written(quick):
         assert f"<!-- END GENERATED: {name} -->" in text
 
 
+def test_the_vector_env_block_gives_each_env_beside_the_native_one_and_the_reset_margins():
+    from benchmarks.report import vector_env_block
+
+    assert "No vector-env results" in vector_env_block({"vector_env": {"available": False}})
+    doc = {
+        "vector_env": {
+            "available": True,
+            "path": "benchmarks/results/bench_env_vector.json",
+            "machine": {"commit": "abc", "load_average_start": [1.0], "load_average_end": [2.0]},
+            "reset_calls": 10,
+            "reset_s": {"env": 1.5e-4, "plant_reset": 1.0e-4, "plant_reset_x0": 1.2e-4},
+            "vector": {
+                "num_envs": 64,
+                "steps": 5,
+                "repeats": 3,
+                "steps_per_s": {"trms_native": 8000.0, "half_cheetah": 4000.0},
+            },
+        }
+    }
+    text = vector_env_block(doc)
+    # 8000 / 4000 = 2.00; the env's reset beyond each of the model's: 0.05 ms and 0.03 ms.
+    assert "| Gymnasium `HalfCheetah-v5` (`make_vec`) | 4000 | 2.00 |" in text
+    assert "| `Plant.reset()` (keyframe) | 0.1000 | 0.0500 |" in text
+    assert "| `Plant.reset(x0, seed)` (the env's call) | 0.1200 | 0.0300 |" in text
+    assert "load average 1.0 at the start, 2.0 at the end" in text
+
+
 def test_a_controllers_bound_splits_its_ratio_into_the_loop_its_calls_and_the_rest():
     from benchmarks.targets import _controller_bound
 
