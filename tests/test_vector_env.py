@@ -32,7 +32,7 @@ def _pair(k: int, **kwargs):
 
 def _differences(a, b) -> list[str]:
     names = ["obs", "rewards", "terminations", "truncations"]
-    pairs = zip(names, a[:4], b[:4], strict=True)
+    pairs = zip(names[: len(a) - 1], a[:-1], b[:-1], strict=True)  # all but the info
     out = [n for n, x, y in pairs if not data_equivalence(x, y, exact=True)]
     info_a, info_b = a[-1], b[-1]
     for key in sorted(set(info_a) | set(info_b)):

@@ -133,7 +133,8 @@ class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self._disturbed = [i for i, m in enumerate(self.members) if m.plant.disturbances]
         if self._disturbed and P > _BLOCK:
             raise ValueError(f"a control period over {_BLOCK} physics steps with disturbances")
-        self._TQ = np.zeros((K, 2 * _BLOCK, L.nv))  # per copy a window of its torques [N·m]
+        # Per copy a window of its sampled torques [N·m] (none without disturbances).
+        self._TQ = np.zeros((K, 2 * _BLOCK if self._disturbed else 0, L.nv))
         self._w0 = np.zeros(K, dtype=np.int64)  # the window's first physics step
         self._wn = np.zeros(K, dtype=np.int64)  # its rows filled
         self._next_block = np.zeros(K, dtype=np.int64)  # the next block's first step
@@ -443,6 +444,9 @@ def _masked(info: dict[str, Any], idx: np.ndarray) -> dict[str, Any]:
     for key, value in info.items():
         mask = np.zeros(len(value), dtype=bool)
         mask[idx] = True
+        if len(idx) == len(value):  # every copy: nothing to blank (the usual step)
+            out[key], out[f"_{key}"] = value, mask
+            continue
         fill = None if value.dtype == object else 0
         kept = np.asarray(np.where(mask.reshape(-1, *[1] * (value.ndim - 1)), value, fill))
         out[key], out[f"_{key}"] = kept.astype(value.dtype, copy=False), mask
