@@ -643,3 +643,20 @@ def test_an_episode_after_reused_resets_equals_the_same_episode_of_a_fresh_env(c
     for _ in range(50):
         u = np.array([0.0, -2.54]) + rng.uniform(-0.5, 0.5, 2)
         assert data_equivalence(used.step(u), fresh.step(u), exact=True)
+
+
+def test_a_copy_made_between_unseeded_resets_draws_the_same_next_run_seeds():
+    import copy
+    import pickle
+
+    env = TRMSEnv(overrides=["run.duration_s=0.1"])
+    env.reset(seed=3)
+    first = [env.reset()[1]["seed"] for _ in range(3)]  # from the generator reset(seed=3) made
+    twins = [copy.deepcopy(env), pickle.loads(pickle.dumps(env))]
+    ahead = [env.reset()[1]["seed"] for _ in range(70)]  # past a block of 64 drawn ahead
+    for twin in twins:
+        assert [twin.reset()[1]["seed"] for _ in range(70)] == ahead
+    # Seeded again, the same seeds come again; all 73 differ from one another.
+    env.reset(seed=3)
+    assert [env.reset()[1]["seed"] for _ in range(3)] == first
+    assert len(set(first + ahead)) == 73

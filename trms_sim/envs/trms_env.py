@@ -130,6 +130,8 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+    _seed_pool: list[int]  # unseeded resets' run seeds, drawn ahead
+    _pool_rng: np.random.Generator | None  # the generator they came from
 
     def __init__(
         self,
@@ -172,7 +174,9 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         exp = self._experiment
         self._run_seed_now = self._config_seed = exp.run.seed
         self._seeded = _seed_dependent(exp)
+        self._seed_pool, self._pool_rng = [], None
         self.plant = build_plant(exp, self.base_dir)
+        self._noise_active = self.plant.measurement.active  # fixed by the config
         self.dt = self.plant.timestep
         self.control_period_steps = _period_steps(
             control_period_s, exp.env.control_period_s, exp.run.control_period_s, self.dt
@@ -260,7 +264,7 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         own = self._experiment.plant.measurement.seed
         if own is not None:
             return own
-        if not self.plant.measurement.active:
+        if not self._noise_active:
             return 0  # no noise to seed (and SeedSequence costs ~0.1 ms of a reset)
         return derived_seed(self._run_seed_now, 0)
 
@@ -298,9 +302,15 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         """Seed ``np_random`` as ``gym.Env.reset`` does; return the episode's run seed."""
         super().reset(seed=seed)
         if seed is not None:
+            self._seed_pool = []
             return int(seed)
-        # np_random: seeded from OS entropy if the env never was (Gymnasium's rule).
-        return int(self.np_random.integers(0, 2**31 - 1))
+        # np_random: seeded from OS entropy if the env never was (Gymnasium's rule). Drawn 64
+        # at a time: one draw costs a tenth of a reset; a new generator starts a new pool.
+        rng = self.np_random
+        if not self._seed_pool or self._pool_rng is not rng:
+            self._seed_pool = rng.integers(0, 2**31 - 1, size=64).tolist()[::-1]
+            self._pool_rng = rng
+        return int(self._seed_pool.pop())
 
     def _start(self, run_seed: int, x0: Any) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode with run seed ``run_seed`` from ``x0`` (None: the config's)."""
@@ -341,7 +351,7 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         self._actions = []
         return self._observe(), {
             "t": 0.0,
-            "x": self.plant.state,
+            "x": self._state(),
             "seed": run_seed,
             "y_reset": y_reset,
         }
@@ -364,8 +374,8 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         loop.act(np.array(u))
         loop.advance(self.control_period_steps)
         k = self._k = self._steps  # the physics steps done, the one that went unstable included
+        x = self._state()
         buf = self.plant.buffers
-        x = np.array([*buf.qpos[buf.x12_index].tolist(), *buf.qvel[buf.x34_index].tolist()])
         failure = loop.failure
         if failure is None and k >= self.n_steps and k > k0:
             # The engine checks each state the run goes on from; the env also the final one.
@@ -521,6 +531,7 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
             "np_random_seed": self._np_random_seed,
             "episode": None if self._done else self._episode,
             "actions": list(self._actions),
+            "seed_pool": list(self._seed_pool),
         }
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -536,8 +547,14 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
             rng.bit_generator.state = state["np_random"]
             self._np_random = rng
             self._np_random_seed = state["np_random_seed"]
+            self._seed_pool, self._pool_rng = list(state.get("seed_pool", [])), rng
 
     # ------------------------------------------------------------------------ helpers
+    def _state(self) -> np.ndarray:
+        """Return the true state (x1, x2, x3, x4) [rad, rad/s] now, a new array."""
+        buf = self.plant.buffers
+        return np.array([*buf.qpos[buf.x12_index].tolist(), *buf.qvel[buf.x34_index].tolist()])
+
     def _observe(self) -> np.ndarray:
         obs = np.empty(len(OBSERVATION_LABELS), dtype=self.dtype)
         loop = self.loop
