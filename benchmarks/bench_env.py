@@ -121,14 +121,14 @@ def run(steps: int = 2000, repeats: int = 7) -> dict:
     return out
 
 
-def _median_call_s(f: Any, calls: int, repeats: int) -> float:
+def _median_call_s(f: Any, calls: int, repeats: int, clock: Any = time.perf_counter) -> float:
     """Return the median over ``repeats`` of the mean time of ``calls`` calls of f [s]."""
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         for _ in range(calls):
             f()
-        times.append((time.perf_counter() - t0) / calls)
+        times.append((clock() - t0) / calls)
     return statistics.median(times)
 
 
@@ -152,7 +152,9 @@ def _reset_times(calls: int, repeats: int) -> dict[str, float]:
     """Return the median reset times [s]: the env, the model's own reset both ways, a peer.
 
     Interleaved: each repeat times ``calls`` calls of each in turn, so drifting load spreads
-    over all of them.
+    over all of them. Timed in the calling thread's CPU time (``time.thread_time``): a reset
+    runs on that thread alone, and on a shared, loaded machine the wall time of a sub-0.1 ms
+    call mostly counts the time spent waiting for a core.
     """
     import gymnasium as gym
 
@@ -174,7 +176,7 @@ def _reset_times(calls: int, repeats: int) -> dict[str, float]:
     times: dict[str, list[float]] = {n: [] for n in calls_of}
     for _ in range(repeats):
         for name, f in calls_of.items():
-            times[name].append(_median_call_s(f, calls, 1))
+            times[name].append(_median_call_s(f, calls, 1, time.thread_time))
     return {n: statistics.median(t) for n, t in times.items()}
 
 
@@ -263,6 +265,7 @@ def run_vector_doc(k: int, steps: int, repeats: int, calls: int) -> dict[str, An
         "machine": environment("python -m benchmarks.bench_env --vector-out ..."),
         "reset_s": _reset_times(calls, repeats),
         "reset_calls": calls,
+        "reset_clock": "thread_time",
         "vector": run_vector(k, steps, repeats),
     }
     doc["machine"]["load_average_start"] = load0

@@ -542,11 +542,13 @@ def vector_env_block(doc: dict[str, Any]) -> str:
             ("`InvertedPendulum-v5` reset", _f(r["inverted_pendulum"] * 1e3, "{:.4f}"), "-")
         )
     la0, la1 = mc.get("load_average_start", [0])[0], mc.get("load_average_end", [0])[0]
+    clock = "the calling thread's CPU time" if v.get("reset_clock") else "wall time"
     note = (
         f"<sub>Copied from `{v['path']}` (written by `python -m benchmarks.bench_env "
         f"--vector-out {v['path']}`, one process, every number of both tables in the same run: "
         f"{vec['repeats']} interleaved repeats of {vec['steps']} steps under zero actions, median; "
-        f"resets: median of {vec['repeats']} × {v.get('reset_calls', '-')} calls), commit "
+        f"resets: median of {vec['repeats']} × {v.get('reset_calls', '-')} calls, in "
+        f"{clock}), commit "
         f"{mc.get('commit')}, {mc.get('date', '')}; {mc.get('cpu')}, {mc.get('cores')} cores; "
         f"1-min load average {la0:.1f} at the start, {la1:.1f} at the end (shared machine). "
         "The TRMS envs step 10 physics steps per env step (10 ms), InvertedPendulum-v5 2 and "
