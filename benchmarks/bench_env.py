@@ -41,6 +41,7 @@ import platform
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -121,9 +122,11 @@ def run(steps: int = 2000, repeats: int = 7) -> dict:
     return out
 
 
-def _median_call_s(f: Any, calls: int, repeats: int, clock: Any = time.perf_counter) -> float:
+def _median_call_s(
+    f: Any, calls: int, repeats: int, clock: Callable[[], float] = time.perf_counter
+) -> float:
     """Return the median over ``repeats`` of the mean time of ``calls`` calls of f [s]."""
-    times = []
+    times: list[float] = []
     for _ in range(repeats):
         t0 = clock()
         for _ in range(calls):
