@@ -8,7 +8,8 @@ control period each through one ``mujoco.rollout`` call on a persistent thread p
 array), and computes the rewards, divergence checks, constraint report and observations of
 all K as arrays. Only what is per copy by nature stays in Python per copy: a reset (the
 copy's run seed, its random references and gusts, its plant reset), the sensor noise draw of
-a noisy config and the message of a copy that terminates.
+a noisy config, a disturbed config's check of its window of sampled torques (a new block
+every 4096 physics steps) and the message of a copy that terminates.
 
 Copy i gives what a ``TRMSEnv`` of the same arguments gives with the same seeds and actions,
 bit for bit: observations, rewards, terminations, truncations (``max_episode_steps`` as
