@@ -88,13 +88,18 @@ def _sweep_results() -> dict[str, Any]:
     }
 
 
-def _batch_results() -> dict[str, Any]:
-    """Return the lockstep batch benchmark's last results (``benchmarks.bench_batch``)."""
-    path = ROOT / "benchmarks" / "results" / "bench_batch.json"
+def _results_file(name: str) -> dict[str, Any]:
+    """Return a stand-alone benchmark's last results, ``benchmarks/results/<name>``, if present.
+
+    ``bench_batch.json`` (``benchmarks.bench_batch``) and ``bench_env_vector.json``
+    (``benchmarks.bench_env --vector-out``) are written by their own commands; the results
+    document copies them, and their captions date them.
+    """
+    path = ROOT / "benchmarks" / "results" / name
     if not path.exists():
         return {"available": False, "path": str(path.relative_to(ROOT))}
     try:
-        doc = json.loads(path.read_text())
+        doc: dict[str, Any] = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         return {"available": False, "error": str(exc)}
     return {"available": True, "path": str(path.relative_to(ROOT)), **doc}
@@ -163,7 +168,8 @@ def run_all(settings: Settings, blas: int | None, command: str, log: Log = _log)
     doc["memory"] = section("memory", lambda: run_memory(settings, log))
     doc["e2e"] = section("e2e", lambda: run_e2e(settings, log))
     doc["sweeps"] = _sweep_results()
-    doc["batch"] = _batch_results()
+    doc["batch"] = _results_file("bench_batch.json")
+    doc["vector_env"] = _results_file("bench_env_vector.json")
     doc["targets"] = section("targets", lambda: evaluate(doc), [])
     doc["failed_sections"] = failed
     env["load_average_end"] = list(os.getloadavg())
@@ -203,7 +209,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         commit = (doc.get("sweeps") or {}).get("machine", {}).get("commit")
         if fresh.get("available") and fresh.get("machine", {}).get("commit") == commit:
             doc["sweeps"] = fresh
-        doc["batch"] = _batch_results()  # a copy of bench_batch.json, whose caption dates it
+        doc["batch"] = _results_file("bench_batch.json")  # copies, as the sweeps
+        doc["vector_env"] = _results_file("bench_env_vector.json")
         doc["targets"] = evaluate(doc)  # the targets' wording may be newer than the file
         write_docs(doc, args.docs or ROOT / "docs" / "performance.md")
         return doc

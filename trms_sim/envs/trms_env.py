@@ -130,6 +130,8 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+    _seed_pool: list[int]  # unseeded resets' run seeds, drawn ahead
+    _pool_rng: np.random.Generator | None  # the generator they came from
 
     def __init__(
         self,
@@ -155,12 +157,12 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         if isinstance(config, Experiment):
             if overrides:
                 raise ValueError("overrides apply to a config file, not to an Experiment")
-            self.experiment = config
+            self._experiment = config
             self.base_dir = Path(base_dir) if base_dir is not None else Path(".")
         else:
             # A shipped experiment's name ("gust") works as on the command line, from any folder.
             path = experiment_path(config)
-            self.experiment, _ = load_experiment(path, list(overrides))
+            self._experiment, _ = load_experiment(path, list(overrides))
             self.base_dir = Path(base_dir) if base_dir is not None else path.parent
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} unknown; allowed: None, 'rgb_array'")
@@ -169,10 +171,12 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"dtype must be float32 or float64, got {self.dtype}")
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
-        exp = self.experiment
-        self._config_seed = exp.run.seed
+        exp = self._experiment
+        self._run_seed_now = self._config_seed = exp.run.seed
         self._seeded = _seed_dependent(exp)
+        self._seed_pool, self._pool_rng = [], None
         self.plant = build_plant(exp, self.base_dir)
+        self._noise_active = self.plant.measurement.active  # fixed by the config
         self.dt = self.plant.timestep
         self.control_period_steps = _period_steps(
             control_period_s, exp.env.control_period_s, exp.run.control_period_s, self.dt
@@ -199,6 +203,7 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         self._u_prev = [0.0, 0.0]  # the previous clipped action (the engine starts at rest)
         self._episode: tuple[int, Any] | None = None  # (run seed, x0) of the current episode
         self._actions: list[tuple[float, float]] = []  # its actions so far (for a copy)
+        self._integrand = self._reward_integrand()  # rebuilt only with the references
         self.recorder_factory: Callable[[], Sink] | None = None
         """Called at every reset for a sink that records the episode live (RecordEpisode)."""
 
@@ -240,15 +245,14 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         its length, so a reused gust would not reproduce a fresh run. The measurement noise
         is reseeded by the engine's plant reset.
         """
-        exp = self.experiment.model_copy(
-            update={"run": self.experiment.run.model_copy(update={"seed": int(seed)})}
-        )
-        self.experiment = exp
+        self._run_seed_now = int(seed)
         if not self._seeded:
-            return
+            return  # the config with this seed is made when asked for (``experiment``)
+        exp = self.experiment
         self.plant.disturbances = tuple(build_disturbances(exp, self.base_dir))
         self._references = build_references(exp, self.base_dir)
         self._set_references()
+        self._integrand = self._reward_integrand()
 
     def _set_references(self) -> None:
         # Also at the episode's end, for the last observation; checked as the engine checks.
@@ -257,12 +261,25 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _measurement_seed(self) -> int:
         """Return the noise seed of the current run seed, as ``build_plant`` derives it."""
-        own = self.experiment.plant.measurement.seed
+        own = self._experiment.plant.measurement.seed
         if own is not None:
             return own
-        if not self.plant.measurement.active:
+        if not self._noise_active:
             return 0  # no noise to seed (and SeedSequence costs ~0.1 ms of a reset)
-        return derived_seed(self.experiment.run.seed, 0)
+        return derived_seed(self._run_seed_now, 0)
+
+    @property
+    def experiment(self) -> Experiment:
+        """The validated config with the current episode's run seed (made when first read).
+
+        A reset only notes the seed: copying the pydantic config costs ~0.05 ms, half of
+        what a reset may cost beyond the model's own.
+        """
+        exp = self._experiment
+        if exp.run.seed != self._run_seed_now:
+            run = exp.run.model_copy(update={"seed": self._run_seed_now})
+            exp = self._experiment = exp.model_copy(update={"run": run})
+        return exp
 
     # ------------------------------------------------------------------------ gym API
     def reset(
@@ -277,13 +294,23 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         ``info["y_reset"]`` is the sensor read the loop hands a controller's ``reset`` before
         the first step, taken (as the loop takes it) just before the observation's read.
         """
-        super().reset(seed=seed)
-        if seed is not None:
-            run_seed = int(seed)
-        else:  # np_random: seeded from OS entropy if the env never was (Gymnasium's rule)
-            run_seed = int(self.np_random.integers(0, 2**31 - 1))
+        run_seed = self._run_seed(seed)
         x0 = None if not options or options.get("x0") is None else options["x0"]
         return self._start(run_seed, x0)
+
+    def _run_seed(self, seed: int | None) -> int:
+        """Seed ``np_random`` as ``gym.Env.reset`` does; return the episode's run seed."""
+        super().reset(seed=seed)
+        if seed is not None:
+            self._seed_pool = []
+            return int(seed)
+        # np_random: seeded from OS entropy if the env never was (Gymnasium's rule). Drawn 64
+        # at a time: one draw costs a tenth of a reset; a new generator starts a new pool.
+        rng = self.np_random
+        if not self._seed_pool or self._pool_rng is not rng:
+            self._seed_pool = rng.integers(0, 2**31 - 1, size=64).tolist()[::-1]
+            self._pool_rng = rng
+        return int(self._seed_pool.pop())
 
     def _start(self, run_seed: int, x0: Any) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode with run seed ``run_seed`` from ``x0`` (None: the config's)."""
@@ -298,7 +325,7 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
                 start,
                 seed=self._measurement_seed(),
                 references=(lambda t: self._r[: len(t)]) if self._seeded else None,
-                on_step=self._reward_integrand(),
+                on_step=self._integrand,
             )
             self.loop = spare
         else:
@@ -314,7 +341,7 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
                 sinks=sinks,
                 chunk_s=self.experiment.recording.chunk_s,
                 meta=self._meta() if sinks else None,
-                on_step=self._reward_integrand(),
+                on_step=self._integrand,
             )
         y_reset = self.loop.y_reset.copy()
         self._k = 0
@@ -324,7 +351,7 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         self._actions = []
         return self._observe(), {
             "t": 0.0,
-            "x": self.plant.state,
+            "x": self._state(),
             "seed": run_seed,
             "y_reset": y_reset,
         }
@@ -347,8 +374,8 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         loop.act(np.array(u))
         loop.advance(self.control_period_steps)
         k = self._k = self._steps  # the physics steps done, the one that went unstable included
+        x = self._state()
         buf = self.plant.buffers
-        x = np.array([*buf.qpos[buf.x12_index].tolist(), *buf.qvel[buf.x34_index].tolist()])
         failure = loop.failure
         if failure is None and k >= self.n_steps and k > k0:
             # The engine checks each state the run goes on from; the env also the final one.
@@ -504,6 +531,7 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
             "np_random_seed": self._np_random_seed,
             "episode": None if self._done else self._episode,
             "actions": list(self._actions),
+            "seed_pool": list(self._seed_pool),
         }
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -519,8 +547,14 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
             rng.bit_generator.state = state["np_random"]
             self._np_random = rng
             self._np_random_seed = state["np_random_seed"]
+            self._seed_pool, self._pool_rng = list(state.get("seed_pool", [])), rng
 
     # ------------------------------------------------------------------------ helpers
+    def _state(self) -> np.ndarray:
+        """Return the true state (x1, x2, x3, x4) [rad, rad/s] now, a new array."""
+        buf = self.plant.buffers
+        return np.array([*buf.qpos[buf.x12_index].tolist(), *buf.qvel[buf.x34_index].tolist()])
+
     def _observe(self) -> np.ndarray:
         obs = np.empty(len(OBSERVATION_LABELS), dtype=self.dtype)
         loop = self.loop
