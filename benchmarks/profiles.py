@@ -17,6 +17,7 @@ import pstats
 import re
 import subprocess
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -45,7 +46,10 @@ def _where(func: tuple[str, int, str]) -> str:
 
 
 def _profile_run(go: Callable[[], Trajectory]) -> dict[str, Any]:
-    prof = cProfile.Profile()
+    # CPU time, not cProfile's default wall clock: on a loaded machine a function preempted
+    # mid-call is charged the time it waited for a core, which reorders the top rows at random
+    # (the quick benchmark's "a step function is among the top" check failed so at load 15).
+    prof = cProfile.Profile(time.process_time)
     prof.enable()
     traj = go()
     prof.disable()

@@ -30,7 +30,7 @@ NOT_REGENERATED = {
         f"perf-{k}": "benchmark timings (make bench), wall clock on one machine"
         for k in (
             "blas e2e environment findings gc layers peers per-step recording scaling "
-            "solver-only solvers sweeps targets predictions env profile rig batch"
+            "solver-only solvers sweeps targets predictions env profile rig batch vector-env"
         ).split()
     },
     "sweep-benchmark": "benchmark timings (python -m benchmarks.bench_sweep), wall clock",
