@@ -199,7 +199,7 @@ def _raw_run(exp: Experiment, fn: Callable[[Plant, np.ndarray, int], None]) -> d
 
 def rig_variant(exp: Experiment) -> Experiment:
     """Return ``exp`` on the rig model with every rig effect at its default."""
-    from trms_sim.rig import RigConfig
+    from trms_sim.rig_config import RigConfig
 
     plant = exp.plant.model_copy(update={"model": "trms_rig", "rig": RigConfig()})
     return exp.model_copy(update={"plant": plant})

@@ -336,7 +336,6 @@ _LONG_OLD_FUNCTIONS = {
     "trms_sim/experiment.py:run_experiment",
     "trms_sim/figures/sweeps.py:report_plots",
     "trms_sim/plant.py:__init__",
-    "trms_sim/rig.py:__init__",
     "trms_sim/sweep/expand.py:load_sweep",
     "trms_sim/tune/search.py:run_tune",
     "trms_sim/tune/spec.py:load_tune",

@@ -31,7 +31,7 @@ import math
 
 import numpy as np
 
-from trms_sim.rig import PublishedRotor, RigParameters
+from trms_sim.rig_parameters import PublishedRotor, RigParameters
 
 __all__ = ["mass_matrix", "consistent_rhs", "simulink_rhs", "project_to_tastemirov"]
 

@@ -18,8 +18,8 @@ from scipy.optimize import brentq
 from tools.docgen import markdown_table, matrix_markdown, replace_block
 from tools.rig_equations import consistent_rhs, simulink_rhs
 from trms_sim.plant import Plant
-from trms_sim.rig import (
-    BEAM_MASS_KG,
+from trms_sim.rig_model import BEAM_MASS_KG, beam_inertia_about_pivot
+from trms_sim.rig_parameters import (
     DEFAULT_PARAMETERS,
     ENCODER_COUNTS_PER_REV,
     PARAMETER_SETS,
@@ -29,7 +29,6 @@ from trms_sim.rig import (
     UFMG_STRIBECK_SPEED_RAD_S,
     RigParameters,
     RotorParams,
-    beam_inertia_about_pivot,
 )
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"

@@ -20,7 +20,8 @@ from functools import cache
 import numpy as np
 
 from trms_sim.plant import Plant
-from trms_sim.rig import DEFAULT_PARAMETERS, PARAMETER_SETS, RigConfig, RigParameters
+from trms_sim.rig_config import RigConfig
+from trms_sim.rig_parameters import DEFAULT_PARAMETERS, PARAMETER_SETS, RigParameters
 
 __all__ = [
     "Row",

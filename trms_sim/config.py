@@ -31,7 +31,7 @@ from pydantic import (
 from trms_sim import signals as sig
 from trms_sim.errors import BadInputError
 from trms_sim.quantities import Finite, NonNeg, Pos, Seed
-from trms_sim.rig import RigConfig
+from trms_sim.rig_config import RigConfig
 
 __all__ = [
     "ConfigError",

@@ -33,7 +33,7 @@ import scipy.optimize as sopt
 
 from trms_sim.errors import TrmsError
 from trms_sim.plant import MEASUREMENT_LABELS, ModelError, Plant
-from trms_sim.rig import RigConfig
+from trms_sim.rig_config import RigConfig
 from trms_sim.statespace import RIG_STATE_LABELS
 from trms_sim.symbols import STATE_LABELS
 

@@ -26,7 +26,8 @@ from trms_sim.disturbances import JointTorque
 from trms_sim.errors import BadInputError
 from trms_sim.model import NominalModel, nominal_model
 from trms_sim.params import TABLE1, TRMSParams
-from trms_sim.rig import RIG_JOINTS, Rig, RigConfig
+from trms_sim.rig import RIG_JOINTS, Rig
+from trms_sim.rig_config import RigConfig
 from trms_sim.statespace import Linearization
 from trms_sim.symbols import MEASUREMENT_LABELS
 

@@ -1,4 +1,4 @@
-"""The laboratory rig, Feedback Instruments 33-220, at its own scale: `RigConfig` and `Rig`.
+"""The laboratory rig, Feedback Instruments 33-220, at its own scale: `Rig`, its physics per step.
 
 `models/trms_rig.xml` is the rig's body tree: a yaw frame on the vertical hinge, the beam (the
 whole pitching assembly: its mass at the offset centre of mass and its full inertia tensor)
@@ -9,7 +9,8 @@ of the nonlinear model of Tastemirov, Lecchini-Visintini & Morales-Viviescas (20
 gyroscopic, reaction and inertial couplings come out of the body tree, not from formulas
 (docs/model.md derives it; tests/test_rig.py checks it against an independent integration).
 
-This module sets the model up from a named parameter set (:data:`PARAMETER_SETS`) and
+`Rig` sets the model up from a named parameter set (:mod:`trms_sim.rig_parameters`) with the
+``[plant.rig]`` settings (:mod:`trms_sim.rig_config`), through :mod:`trms_sim.rig_model`, and
 applies, each physics step, the two forces MuJoCo has no element for:
 
 * the thrust c_T±·ω|ω| along each rotor's axis at its site (through the site actuators
@@ -33,55 +34,47 @@ import copy
 import math
 from collections import deque
 from collections.abc import Callable
-from typing import Annotated, Literal
 
 import mujoco
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
-__all__ = [
-    "PublishedRotor",
-    "MAIN_ROTOR",
-    "TAIL_ROTOR",
-    "RIG_CONTROL_LIMIT_V",
-    "ENCODER_COUNTS_PER_REV",
-    "RotorParams",
-    "RigParameters",
-    "TASTEMIROV2017",
-    "MEASURED",
-    "TRMS_PARAMS",
-    "UFMG_PARAMS",
-    "UFMG_STATIC_FRICTION_RATIO",
-    "UFMG_STRIBECK_SPEED_RAD_S",
-    "PARAMETER_SETS",
-    "DEFAULT_PARAMETERS",
-    "ROTORS",
-    "LOCK_ARMATURE",
-    "RigConfig",
-    "Rig",
-    "RIG_JOINTS",
-    "RIG_BODIES",
-    "RIG_MOTORS",
-]
+from trms_sim.rig_config import RigConfig
+from trms_sim.rig_model import (
+    BEAM_MASS_KG,
+    RotorSites,
+    setup_beam,
+    setup_hinges,
+    setup_rotors,
+    voltage_limits,
+)
 
+# The rig's public names that callers have long imported from here: the parameters and the
+# settings live in their own modules (rig_parameters, rig_config, rig_model, mjcf).
 from trms_sim.rig_parameters import (
     DEFAULT_PARAMETERS,
-    ENCODER_COUNTS_PER_REV,
     MAIN_ROTOR,
-    MEASURED,
     PARAMETER_SETS,
     RIG_CONTROL_LIMIT_V,
     ROTORS,
     TAIL_ROTOR,
-    TASTEMIROV2017,
-    TRMS_PARAMS,
-    UFMG_PARAMS,
-    UFMG_STATIC_FRICTION_RATIO,
-    UFMG_STRIBECK_SPEED_RAD_S,
-    PublishedRotor,
-    RigParameters,
     RotorParams,
 )
+
+__all__ = [
+    "Rig",
+    "RigConfig",
+    "BEAM_MASS_KG",
+    "RIG_JOINTS",
+    "RIG_BODIES",
+    "RIG_MOTORS",
+    "DEFAULT_PARAMETERS",
+    "MAIN_ROTOR",
+    "PARAMETER_SETS",
+    "RIG_CONTROL_LIMIT_V",
+    "ROTORS",
+    "TAIL_ROTOR",
+]
+
 
 RIG_JOINTS = ("rotor1_spin", "rotor2_spin")
 """The rotor hinges of ``trms_rig.xml``, in the project's order."""
@@ -90,224 +83,12 @@ RIG_BODIES = ("rotor1_prop", "rotor2_prop")
 RIG_MOTORS = ("rotor1_motor", "rotor2_motor")
 """The DC-motor actuators (ctrl = armature voltage [V])."""
 
-LOCK_ARMATURE = 1e30
-"""The armature [kg·m²] that locks a hinge (``[plant.rig] locked``).
-
-With it the hinge's acceleration is (generalised force) / 1e30, below 1e-25 rad/s² for any
-torque the rig produces, and its inertial coupling to the other hinges, M_rl M_ll⁻¹ M_lr, is
-below 1e-33 kg·m²: the remaining hinges' dynamics are those of the model with the hinge
-welded, to double precision. A joint removed from the MjSpec would change the state layout
-every consumer of the plant relies on (x = (x1, x2, x3, x4)).
-"""
-
-NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-ParameterSetName = Literal["measured", "tastemirov2017"]
-
-
-class RigConfig(BaseModel):
-    """``[plant.rig]``: the rig's parameters, inputs, sensors and effects. Defaults: the rig."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    parameters: ParameterSetName = Field(
-        DEFAULT_PARAMETERS,
-        description="parameter set: measured (Tastemirov et al. 2017 with the yaw cable and "
-        "friction measured on a real rig) or tastemirov2017 (as identified)",
-    )
-    input: Literal["voltage", "thrust"] = Field(
-        "voltage",
-        description="u: the control voltages [V] in [-2.5, 2.5], or thrust commands [N] "
-        "through the inverse static thrust map",
-    )
-    locked: Literal["none", "yaw", "pitch", "both"] = Field(
-        "none", description="hold this hinge at its initial angle (the rig's 1-DOF set-ups)"
-    )
-    encoder_counts_per_rev: Annotated[int, Field(ge=0, strict=True)] = Field(
-        ENCODER_COUNTS_PER_REV,
-        description="angle encoders' counts per revolution (x1, x2 quantised to 2π/counts); 0: off",
-    )
-    rotor_dynamics: bool = Field(
-        True,
-        description="rotor speed as state (DC motor, inertia, drag); off: the static thrust "
-        "map acts at once",
-    )
-    asymmetric_propellers: bool = Field(
-        True, description="direction-dependent c_T, c_Q; off: the + coefficients both ways"
-    )
-    gyroscopic: bool = Field(
-        True,
-        description="rotor inertia on the rotor bodies (gyroscopic and inertial reaction "
-        "torques on the beam); off: on the rotor hinges only",
-    )
-    reaction_torque: bool = Field(
-        True,
-        description="rotor drag acts from the air (the beam feels it); off: from the beam, "
-        "so no steady reaction torque",
-    )
-    voltage_saturation: bool = Field(True, description="clip the inputs at the rig's limits")
-    rotor_inertia_factor: Pos = Field(
-        1.0, description="scales both rotors' inertia, hence their time constants (sweeps)"
-    )
-    cable_stiffness_Nm_per_rad: NonNeg | None = Field(
-        None, description="cable spring on the x1 hinge (the parameter set's if omitted); 0: none"
-    )
-    cable_offset_rad: Finite | None = Field(
-        None, description="the cable spring's neutral x1 angle (the parameter set's if omitted)"
-    )
-    coulomb_friction_Nm: tuple[NonNeg, NonNeg] | None = Field(
-        None, description="Coulomb friction on the (x1, x2) hinges (the parameter set's if omitted)"
-    )
-    input_delay_s: NonNeg = Field(
-        0.0, description="command delay, rounded to physics steps (no published value)"
-    )
-    static_friction: Literal["none", "ufmg"] = Field(
-        "none",
-        description="stick-slip (Stribeck) friction on the hinges: none (Coulomb and viscous "
-        "only) or ufmg (the pitch static friction 3.48 f_c and v_s = 0.05 rad/s that "
-        "cmarigo/PFC-TRMS identified; none on yaw)",
-    )
-    static_friction_Nm: tuple[NonNeg, NonNeg] | None = Field(
-        None,
-        description="static friction levels f_s on the (x1, x2) hinges [N·m], each at least "
-        "that hinge's Coulomb friction (equal: no stick-slip); given, it replaces the named "
-        "source's levels",
-    )
-    stribeck_speed_rad_s: Pos | None = Field(
-        None,
-        description="Stribeck speed v_s [rad/s]: f(v) = f_c + (f_s - f_c) exp(-(v/v_s)^2) "
-        "(UFMG's 0.05 if omitted)",
-    )
-
-    @field_validator("static_friction_Nm")
-    @classmethod
-    def _static_not_below_coulomb(
-        cls, levels: tuple[float, float] | None, info: ValidationInfo
-    ) -> tuple[float, float] | None:
-        if levels is None or "parameters" not in info.data:
-            return levels
-        override = info.data.get("coulomb_friction_Nm")
-        p = PARAMETER_SETS[info.data["parameters"]]
-        coulomb = (p.fc_phi, p.fc_psi) if override is None else override
-        for axis, f_s, f_c in zip(("x1", "x2"), levels, coulomb, strict=True):
-            if f_s < f_c:
-                raise ValueError(
-                    f"the {axis} level {f_s} N·m is below that hinge's Coulomb friction "
-                    f"{f_c} N·m (static friction is at least the sliding one)"
-                )
-        return levels
-
-    @property
-    def coulomb_levels(self) -> tuple[float, float]:
-        """The Coulomb friction on (x1, x2) [N·m]: the override or the parameter set's."""
-        if self.coulomb_friction_Nm is not None:
-            return (float(self.coulomb_friction_Nm[0]), float(self.coulomb_friction_Nm[1]))
-        p = self.parameter_set
-        return (p.fc_phi, p.fc_psi)
-
-    @property
-    def static_levels(self) -> tuple[float, float] | None:
-        """The static friction levels f_s on (x1, x2) [N·m], or None without stick-slip.
-
-        ``static_friction = "ufmg"``: UFMG's f_s = 3.48 f_cψ on pitch (the parameter set's
-        f_cψ), the yaw at its Coulomb level (no stored yaw value).
-        """
-        if self.static_friction_Nm is not None:
-            return (float(self.static_friction_Nm[0]), float(self.static_friction_Nm[1]))
-        if self.static_friction == "none":
-            return None
-        f_c = self.coulomb_levels
-        return (f_c[0], max(f_c[1], UFMG_STATIC_FRICTION_RATIO * self.parameter_set.fc_psi))
-
-    @property
-    def stribeck_speed(self) -> float:
-        """The Stribeck speed v_s [rad/s]."""
-        v = self.stribeck_speed_rad_s
-        return UFMG_STRIBECK_SPEED_RAD_S if v is None else float(v)
-
-    @property
-    def parameter_set(self) -> RigParameters:
-        """The named parameter set."""
-        return PARAMETER_SETS[self.parameters]
-
-    @property
-    def locked_axes(self) -> tuple[bool, bool]:
-        """Whether (x1, x2) are locked."""
-        return (self.locked in ("yaw", "both"), self.locked in ("pitch", "both"))
-
-
-_TINY = 1e-12  # kg·m²: a compiled body needs a positive inertia; this one weighs nothing.
-_SPIN_ARMATURE_OFF = 1e-6  # kg·m²: keeps an unused rotor hinge well-conditioned, decoupled.
-_YAW_FRAME_INERTIA = 1e-6  # kg·m²: the yaw frame's own share of I_φ (not identified; see below)
-BEAM_MASS_KG = 1.0
-"""The pitching assembly's mass [kg]. Not identified: only m·g·r_c = (G_y, G_z) and the
-inertia about the pivot enter the dynamics (the pivot is fixed), so any mass gives the same
-motion; tests/test_rig.py checks that. 1 kg puts the centre of mass 15 mm along and 26 mm
-below the beam."""
-
 
 def _id(m: mujoco.MjModel, obj: mujoco.mjtObj, name: str, path: object) -> int:
     i = int(mujoco.mj_name2id(m, obj, name))
     if i < 0:
         raise ValueError(f"{path}: the rig model has no {obj.name[6:].lower()} named {name!r}")
     return i
-
-
-def beam_inertia_about_pivot(
-    p: RigParameters, rotor_inertia: tuple[float, float], transverse: tuple[float, float]
-) -> np.ndarray:
-    """Return the beam body's inertia tensor about the pivot, in the beam frame [kg·m²].
-
-    The beam frame: x along the beam to the main rotor, y the negative pitch axis, z the main
-    rotor's axis. The body tree's kinetic energy equals Tastemirov et al.'s when the beam's
-    tensor, plus the rotors' spin (I_t about y, I_m about z) and transverse inertias
-    (``transverse``: the tail rotor's about x and z, the main rotor's about x and y), gives
-    T's coefficients: ψ̇²: I_yy + I_t + I_tr,m = I_ψ; φ̇²: the constant part I_xx + I_tr,m +
-    I_tr,t + I_yaw-frame = I_φ and the cos²ψ part I_zz + I_m − I_xx − I_tr,m = I_c; ψ̇φ̇:
-    I_xy = H_y, I_yz = H_z, I_xz = 0 (docs/model.md "The rig's body tree").
-
-    Args:
-        p: the parameter set.
-        rotor_inertia: (I_t, I_m), the rotors' spin-axis inertias as built [kg·m²].
-        transverse: (I_tr,t, I_tr,m), their transverse inertias as built [kg·m²].
-    """
-    i_t, i_m = rotor_inertia
-    tr_t, tr_m = transverse
-    ixx = p.I_phi - tr_m - tr_t - _YAW_FRAME_INERTIA
-    iyy = p.I_psi - i_t - tr_m
-    izz = p.I_c - i_m + tr_m + ixx
-    return np.array([[ixx, p.H_y, 0.0], [p.H_y, iyy, p.H_z], [0.0, p.H_z, izz]])
-
-
-def _set_inertial(
-    m: mujoco.MjModel, body: int, mass: float, com: np.ndarray, tensor_pivot: np.ndarray
-) -> None:
-    """Give ``body`` a mass at ``com`` whose inertia about the body origin is ``tensor_pivot``.
-
-    MuJoCo stores the inertia about the centre of mass in principal axes: the parallel-axis
-    term is removed and the tensor diagonalised. The compiler's triangle-inequality check is
-    bypassed on purpose (see :func:`beam_inertia_about_pivot` and docs/model.md): the
-    identified sets are not a realisable rigid body, and MuJoCo's dynamics need only a
-    positive-definite tensor.
-    """
-    r = np.asarray(com, dtype=float)
-    about_com = tensor_pivot - mass * (float(r @ r) * np.eye(3) - np.outer(r, r))
-    vals, vecs = np.linalg.eigh(about_com)
-    if np.any(vals <= 0):
-        raise ValueError(f"the beam's inertia about its centre of mass is not positive: {vals}")
-    if np.linalg.det(vecs) < 0:
-        vecs[:, 0] = -vecs[:, 0]
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, vecs.ravel())
-    m.body_mass[body] = mass
-    m.body_ipos[body] = r
-    m.body_inertia[body] = vals
-    m.body_iquat[body] = quat
-    # The compiler marked frames that coincided (body_sameframe) and simple bodies, and MuJoCo
-    # then skips the inertial frame's transform: not true of the frame set here.
-    m.body_sameframe[body] = 0
-    m.body_simple[body] = 0
 
 
 class Rig:
@@ -325,7 +106,7 @@ class Rig:
         ValueError: if the model lacks a rotor hinge, body or motor.
     """
 
-    def __init__(  # noqa: PLR0915 - predates the complexity rules; to split (issue 24)
+    def __init__(
         self,
         model: mujoco.MjModel,
         config: RigConfig,
@@ -335,9 +116,9 @@ class Rig:
         path: object = "trms_rig",
     ) -> None:
         m = model
-        self.config = config
-        self._args = (thrust_actuators, np.array(beam_dofs), np.array(beam_qpos), path)
-        cfg = self.cfg = config
+        self.config = self.cfg = cfg = config
+        self.beam_dofs, self.beam_qpos = np.array(beam_dofs), np.array(beam_qpos)
+        self._path = path
         p = self.params = cfg.parameter_set
         base = (RotorParams.of(p.tail, "rotor1"), RotorParams.of(p.main, "rotor2"))
         self.rotors = tuple(r if cfg.asymmetric_propellers else r.symmetric() for r in base)
@@ -345,99 +126,42 @@ class Rig:
         self.bodies = [_id(m, mujoco.mjtObj.mjOBJ_BODY, n, path) for n in RIG_BODIES]
         self.motors = [_id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n, path) for n in RIG_MOTORS]
         self.spin_dofs = [int(m.jnt_dofadr[j]) for j in self.joints]
-        self.thrust_actuators = tuple(int(a) for a in thrust_actuators)
+        self.thrust_actuators = (int(thrust_actuators[0]), int(thrust_actuators[1]))
         self.dt = float(m.opt.timestep)
         self.delay_steps = int(round(cfg.input_delay_s / self.dt))
         self.dynamic = cfg.rotor_dynamics
         self.voltage_input = cfg.input == "voltage"
-        f = cfg.rotor_inertia_factor
-        spin, trans = [0.0, 0.0], [0.0, 0.0]
-        for i, rot in enumerate(self.rotors):
-            b, dof, act = self.bodies[i], self.spin_dofs[i], self.motors[i]
-            axis = np.abs(m.jnt_axis[self.joints[i]])
-            inertia = f * rot.inertia_kg_m2
-            if self.dynamic and cfg.gyroscopic:
-                # A thin disc: axial I, transverse I/2 (the least MuJoCo's triangle rule allows).
-                m.body_inertia[b] = np.where(axis > 0.5, inertia, inertia / 2)
-                m.dof_armature[dof] = 0.0
-                spin[i], trans[i] = inertia, inertia / 2
-            elif self.dynamic:
-                # The inertia seen by the rotor hinge alone: no gyroscopic, no inertial reaction.
-                m.body_inertia[b] = _TINY
-                m.dof_armature[dof] = inertia
-            else:
-                m.body_inertia[b] = _TINY
-                m.dof_armature[dof] = _SPIN_ARMATURE_OFF
-            on = self.dynamic
-            m.dof_damping[dof] = rot.viscous_Nm_s_per_rad if on else 0.0
-            m.actuator_gainprm[act, 0] = rot.gain_Nm_per_V if on else 0.0
-            m.actuator_biasprm[act, :3] = (0.0, 0.0, -rot.emf_Nm_s_per_rad if on else 0.0)
-            m.actuator_ctrlrange[act] = (-rot.voltage_limit_V, rot.voltage_limit_V)
-            m.actuator_ctrllimited[act] = int(cfg.voltage_saturation)
-            # The thrust actuators carry the actual thrust, not a command: MuJoCo must not clip
-            # it (the commands are clipped by the plant before the rig sees them).
-            m.actuator_ctrllimited[self.thrust_actuators[i]] = 0
-        # The body: the yaw frame's share of I_φ, the beam's mass, offset centre of mass and
-        # full tensor (beam_inertia_about_pivot). The rotor bodies' spin (I_t, I_m) is part of
-        # I_ψ and I_c; without the gyroscopic effect their inertia sits on the rotor hinges'
-        # armature instead and the beam carries it (so the beam's totals stay the set's).
-        held = (0.0, 0.0) if cfg.gyroscopic or not self.dynamic else (
-            f * self.rotors[0].inertia_kg_m2, f * self.rotors[1].inertia_kg_m2
-        )  # fmt: skip
-        tensor = beam_inertia_about_pivot(p, (spin[0], spin[1]), (trans[0], trans[1]))
-        tensor[1, 1] += held[0]
-        tensor[2, 2] += held[1]
-        yaw_dof, pitch_dof = int(beam_dofs[0]), int(beam_dofs[1])
-        yaw_jnt, pitch_jnt = int(m.dof_jntid[yaw_dof]), int(m.dof_jntid[pitch_dof])
-        yaw_body, beam_body = int(m.jnt_bodyid[yaw_jnt]), int(m.jnt_bodyid[pitch_jnt])
-        m.body_inertia[yaw_body] = (_YAW_FRAME_INERTIA / 2, _YAW_FRAME_INERTIA / 2,
-                                    _YAW_FRAME_INERTIA)  # fmt: skip
-        g = -float(m.opt.gravity[2])
-        com = np.array([p.G_y, 0.0, p.G_z]) / (BEAM_MASS_KG * g)
-        _set_inertial(m, beam_body, BEAM_MASS_KG, com, tensor)
-        # Friction and the cable (the config may override the set's values).
-        cable = p.C_c if cfg.cable_stiffness_Nm_per_rad is None else cfg.cable_stiffness_Nm_per_rad
-        offset = p.phi_0 if cfg.cable_offset_rad is None else cfg.cable_offset_rad
-        coulomb = cfg.coulomb_levels
-        self.cable_stiffness_Nm_per_rad, self.cable_offset_rad = cable, offset
-        self.coulomb_friction_Nm = (float(coulomb[0]), float(coulomb[1]))
-        m.jnt_stiffness[yaw_jnt] = cable
-        m.qpos_spring[int(beam_qpos[0])] = offset
-        m.dof_damping[yaw_dof] = p.fv_phi
-        m.dof_damping[pitch_dof] = p.fv_psi
-        m.dof_frictionloss[yaw_dof] = coulomb[0]
-        m.dof_frictionloss[pitch_dof] = coulomb[1]
-        m.dof_armature[yaw_dof] = 0.0
-        m.dof_armature[pitch_dof] = 0.0
-        self.locked_dofs = [
-            d for d, lk in zip((yaw_dof, pitch_dof), cfg.locked_axes, strict=True) if lk
-        ]
-        for d in self.locked_dofs:
-            m.dof_armature[d] = LOCK_ARMATURE
-            m.dof_frictionloss[d] = 0.0  # no constraint row on a hinge that cannot move
-        # Stick-slip: per hinge (dof, f_c, f_s − f_c, 1/v_s²) where f_s exceeds f_c.
-        self.stribeck: tuple[tuple[int, float, float, float], ...] = ()
-        levels = cfg.static_levels
-        if levels is not None:
-            inv_vs2 = 1.0 / cfg.stribeck_speed**2
-            self.stribeck = tuple(
-                (d, f_c, f_s - f_c, inv_vs2)
-                for d, f_c, f_s in zip((yaw_dof, pitch_dof), coulomb, levels, strict=True)
-                if f_s > f_c and d not in self.locked_dofs
-            )
-            for d, f_c, df, _ in self.stribeck:
-                # MuJoCo makes a friction row only for a dof with frictionloss > 0; at the
-                # static level, a hinge at rest before the first step is held as it should be.
-                m.dof_frictionloss[d] = f_c + df
-        self._vlim = tuple(
-            r.voltage_limit_V if cfg.voltage_saturation else math.inf for r in self.rotors
-        )
+        sites = RotorSites(self.joints, self.bodies, self.motors, self.spin_dofs,
+                           self.thrust_actuators)  # fmt: skip
+        built = setup_rotors(m, self.rotors, sites, cfg)
+        # BEAM_MASS_KG read from this module: a test sets it here to show the mass is inert.
+        setup_beam(m, p, cfg, self.rotors, built, beam_dofs, BEAM_MASS_KG)
+        hinges = setup_hinges(m, p, cfg, beam_dofs, beam_qpos)
+        self.cable_stiffness_Nm_per_rad = hinges.cable_stiffness_Nm_per_rad
+        self.cable_offset_rad = hinges.cable_offset_rad
+        self.coulomb_friction_Nm = hinges.coulomb_friction_Nm
+        self.locked_dofs = hinges.locked_dofs
+        self.stribeck = hinges.stribeck
+        self._init_step_constants()
+        self.reaction_from_air = cfg.reaction_torque
+        self._bound = None
+        self._friction_rows: tuple[int, ...] | None = None
+        self._rows_of: mujoco.MjData | None = None
+        self._out = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # V1, V2, F1, F2, ω1, ω2
+        self.voltage_out = np.zeros(2)
+        """The armature voltages (V1, V2) of the last step [V], updated in place (a live view)."""
+        self.reset()
+
+    def _init_step_constants(self) -> None:
+        """Keep the numbers the per-step code needs as Python floats, in flat tuples.
+
+        At 1 kHz, attribute and numpy-scalar look-ups would cost more than MuJoCo's own step.
+        """
+        self._vlim = voltage_limits(self.rotors, self.cfg)
         ku = (self.rotors[0].k_u, self.rotors[1].k_u)
         self._ku = ku
         self._kul = (*ku, *self._vlim)
         self._voltage_fast = self.voltage_input and self.dynamic
-        # Per rotor, the numbers the per-step code needs, as Python floats: at 1 kHz attribute
-        # and numpy-scalar look-ups would cost more than MuJoCo's own step.
         self._k = tuple(
             (
                 r.c_T_pos,
@@ -453,14 +177,16 @@ class Rig:
         self._kv = (*self._k[0][:4], *self._k[1][:4])  # one flat unpack per step is cheapest
         self._ka = (*self._k[0], *self._k[1])
         self._ctrl_idx = np.array([*self.thrust_actuators, *self.motors])
-        self.reaction_from_air = cfg.reaction_torque
-        self._bound = None
-        self._friction_rows: tuple[int, ...] | None = None
-        self._rows_of: mujoco.MjData | None = None
-        self._out = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # V1, V2, F1, F2, ω1, ω2
-        self.voltage_out = np.zeros(2)
-        """The armature voltages (V1, V2) of the last step [V], updated in place (a live view)."""
-        self.reset()
+
+    def on_model(self, model: mujoco.MjModel) -> Rig:
+        """Return this rig set up on another ``trms_rig`` model (a copy, for linearisation)."""
+        return Rig(model, self.config, self.thrust_actuators, self.beam_dofs, self.beam_qpos,
+                   self._path)  # fmt: skip
+
+    @property
+    def drive_gains(self) -> tuple[float, float]:
+        """The drives' gains k_u (armature volts per control volt) of (rotor 1, rotor 2)."""
+        return self._ku
 
     @property
     def input_limits(self) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -706,8 +432,8 @@ class Rig:
         m = copy.deepcopy(model)
         m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_FRICTIONLOSS)
         d = mujoco.MjData(m)
-        acts, dofs, qpos, path = self._args
-        twin = Rig(m, self.config, acts, dofs, qpos, path)
+        dofs, qpos = self.beam_dofs, self.beam_qpos
+        twin = self.on_model(m)
         spin = twin.spin_dofs
 
         def f(x: np.ndarray, v: np.ndarray) -> np.ndarray:
