@@ -196,6 +196,72 @@ def test_there_is_no_import_cycle_between_modules():
     assert not cycles, "import cycles: " + "; ".join(" <-> ".join(c) for c in cycles)
 
 
+# The plant's concerns, lowest first (issue 24): a module may import modules of its own layer
+# or of a lower one, never of a higher one. The settings and identified parameters at the
+# bottom; the MJCF names and the measurement, mismatch and rig model set-up on them; the rig's
+# per-step physics; the linearisation; the plant that assembles them.
+PLANT_LAYERS = (
+    ("trms_sim.symbols", "trms_sim.errors", "trms_sim.params", "trms_sim.rig_parameters"),
+    ("trms_sim.mjcf", "trms_sim.rig_config"),
+    ("trms_sim.sensors", "trms_sim.mismatch", "trms_sim.rig_model"),
+    ("trms_sim.rig",),
+    ("trms_sim.linearization",),
+    ("trms_sim.plant",),
+)
+
+
+def _layering_violations(
+    graph: dict[str, set[str]], layers: tuple[tuple[str, ...], ...]
+) -> list[str]:
+    level = {m: i for i, layer in enumerate(layers) for m in layer}
+    return sorted(
+        f"{m} (layer {level[m]}) imports {t} (layer {level[t]})"
+        for m in level
+        for t in graph.get(m, ())
+        if t in level and level[t] > level[m]
+    )
+
+
+def test_the_plants_modules_import_downwards_only():
+    graph = _graph()
+    missing = [m for layer in PLANT_LAYERS for m in layer if m not in MODULES]
+    assert not missing, f"PLANT_LAYERS names modules that do not exist: {missing}"
+    bad = _layering_violations(graph, PLANT_LAYERS)
+    assert not bad, "\n".join(bad)
+
+
+def test_a_layering_violation_would_be_found():
+    graph = {"low": {"high"}, "high": {"low"}, "other": {"high"}}
+    assert _layering_violations(graph, (("low",), ("high",))) == [
+        "low (layer 0) imports high (layer 1)"
+    ]
+
+
+def _reaches(graph: dict[str, set[str]], start: str) -> set[str]:
+    seen, todo = set(), [start]
+    while todo:
+        m = todo.pop()
+        if m not in seen:
+            seen.add(m)
+            todo += graph.get(m, set())
+    return seen
+
+
+@pytest.mark.parametrize("module", ["trms_sim.rig_config", "trms_sim.rig_parameters"])
+def test_the_rigs_settings_and_parameters_load_no_physics(module):
+    # The experiment schema validates [plant.rig] without MuJoCo: the settings module and all it
+    # imports of the project import neither mujoco nor the rig's physics.
+    reached = _reaches(_graph(), module)
+    assert "trms_sim.rig" not in reached and "trms_sim.plant" not in reached, sorted(reached)
+    heavy = [
+        f"{m}: {base}"
+        for m in sorted(reached)
+        for base, _, _ in _imports(m)
+        if base.partition(".")[0] == "mujoco"
+    ]
+    assert not heavy, heavy
+
+
 def test_a_cycle_would_be_found():
     # The cycle finder itself, on a graph with a known cycle and a known tail.
     graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
@@ -335,7 +401,6 @@ _LONG_OLD_FUNCTIONS = {
     "trms_sim/cli/tune.py:tune",
     "trms_sim/experiment.py:run_experiment",
     "trms_sim/figures/sweeps.py:report_plots",
-    "trms_sim/plant.py:__init__",
     "trms_sim/sweep/expand.py:load_sweep",
     "trms_sim/tune/search.py:run_tune",
     "trms_sim/tune/spec.py:load_tune",

@@ -7,14 +7,18 @@ then ``mj_step2`` computes the accelerations and integrates. After ``mj_step`` a
 sensors would be one step stale.
 
 State order is the paper's: x = (x1, x2, x3, x4) = (q_yaw, q_pitch, q̇_yaw, q̇_pitch).
+
+The plant's parts live beside it: the MJCF names and loading (:mod:`trms_sim.mjcf`), the
+measurement model (:mod:`trms_sim.sensors`), the mismatch factors (:mod:`trms_sim.mismatch`),
+the rig's effects (:mod:`trms_sim.rig`) and the linearisation (:mod:`trms_sim.linearization`).
+The names a caller constructs a plant with are importable from here too.
 """
 
 from __future__ import annotations
 
-import copy
 import math
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,11 +27,23 @@ import numpy as np
 
 from trms_sim.assets import model_path
 from trms_sim.disturbances import JointTorque
-from trms_sim.errors import BadInputError
+from trms_sim.linearization import linearize_hinges, linearize_rig, linearize_rig_quasi_static
+from trms_sim.mismatch import MISMATCH_FIELDS, Mismatch, apply_mismatch
+from trms_sim.mjcf import (
+    ACTUATORS,
+    JOINTS,
+    RIG_JOINTS,
+    SENSORS,
+    ModelError,
+    as_index,
+    load_model,
+    require_ids,
+)
 from trms_sim.model import NominalModel, nominal_model
 from trms_sim.params import TABLE1, TRMSParams
-from trms_sim.rig import RIG_JOINTS, Rig
+from trms_sim.rig import Rig
 from trms_sim.rig_config import RigConfig
+from trms_sim.sensors import MeasurementModel, SensorCorruption, SensorModel, with_encoders
 from trms_sim.statespace import Linearization
 from trms_sim.symbols import MEASUREMENT_LABELS
 
@@ -43,120 +59,6 @@ __all__ = [
     "PlantBuffers",
     "Plant",
 ]
-
-JOINTS = ("yaw", "pitch")
-"""MJCF joint names for x1 and x2."""
-ACTUATORS = ("rotor1", "rotor2")
-"""MJCF actuator names for u1 and u2."""
-SENSORS = (
-    "yaw_angle",
-    "pitch_angle",
-    "yaw_rate",
-    "pitch_rate",
-    "rotor1_thrust",
-    "rotor2_thrust",
-)
-"""MJCF sensor names, in the order of :data:`MEASUREMENT_LABELS`."""
-
-
-class ModelError(BadInputError, ValueError):
-    """The MJCF model is missing something the plant needs, or a plant setting is invalid."""
-
-
-@dataclass(frozen=True)
-class SensorModel:
-    """What one sensor adds to the truth: bias, Gaussian noise, then quantisation.
-
-    Attributes:
-        noise_std: standard deviation of additive white Gaussian noise, sensor units.
-        bias: constant offset, sensor units.
-        resolution: quantisation step, sensor units; 0 means none.
-    """
-
-    noise_std: float = 0.0
-    bias: float = 0.0
-    resolution: float = 0.0
-
-    def __post_init__(self) -> None:
-        if not (self.noise_std >= 0 and self.resolution >= 0 and np.isfinite(self.bias)):
-            raise ModelError("noise_std and resolution must be >= 0 and bias finite")
-
-
-@dataclass(frozen=True)
-class MeasurementModel:
-    """Per-sensor corruption, keyed by measurement label (``x1``..``x4``, ``F1``, ``F2``).
-
-    Off by default. Noise is drawn from ``numpy.random.default_rng(seed)``.
-    """
-
-    sensors: Mapping[str, SensorModel] = field(default_factory=dict)
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        unknown = set(self.sensors) - set(MEASUREMENT_LABELS)
-        if unknown:
-            raise ModelError(
-                f"unknown sensor(s) {sorted(unknown)}; allowed: {', '.join(MEASUREMENT_LABELS)}"
-            )
-
-    @property
-    def active(self) -> bool:
-        """True when any sensor is corrupted."""
-        return any(s != SensorModel() for s in self.sensors.values())
-
-    def vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return (noise_std, bias, resolution) as arrays in :data:`MEASUREMENT_LABELS` order."""
-        models = [self.sensors.get(k, SensorModel()) for k in MEASUREMENT_LABELS]
-        return (
-            np.array([s.noise_std for s in models]),
-            np.array([s.bias for s in models]),
-            np.array([s.resolution for s in models]),
-        )
-
-
-def _with_encoders(meas: MeasurementModel, cfg: RigConfig) -> MeasurementModel:
-    """Return ``meas`` with the rig's angle encoders on x1, x2 where no resolution is given."""
-    if cfg.encoder_counts_per_rev == 0:
-        return meas
-    step = 2 * math.pi / cfg.encoder_counts_per_rev
-    sensors = dict(meas.sensors)
-    for label in ("x1", "x2"):
-        s = sensors.get(label, SensorModel())
-        if s.resolution == 0:
-            sensors[label] = SensorModel(s.noise_std, s.bias, step)
-    return MeasurementModel(sensors, meas.seed)
-
-
-def _pair(value: float | Sequence[float], name: str) -> np.ndarray:
-    arr = np.broadcast_to(np.asarray(value, dtype=float), (2,)).copy()
-    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-        raise ModelError(f"mismatch factor {name} must be finite and > 0, got {value}")
-    return arr
-
-
-@dataclass(frozen=True)
-class Mismatch:
-    """Plant-only scale factors, so the plant can differ from the controllers' nominal model.
-
-    A factor of 1 leaves the plant at Table 1. Each must be > 0.
-
-    Attributes:
-        mass: scales the beam mass M (and its inertia).
-        inertia: scales the joint armature J of both hinges (or per hinge, a pair).
-        damping: scales b1 and b2 (or per hinge, a pair).
-        thrust_gain: scales the force each rotor delivers per unit command (or a pair).
-    """
-
-    mass: float = 1.0
-    inertia: float | tuple[float, float] = 1.0
-    damping: float | tuple[float, float] = 1.0
-    thrust_gain: float | tuple[float, float] = 1.0
-
-    def __post_init__(self) -> None:
-        _pair(self.mass, "mass")
-        _pair(self.inertia, "inertia")
-        _pair(self.damping, "damping")
-        _pair(self.thrust_gain, "thrust_gain")
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,55 +114,6 @@ class PlantBuffers:
     motor_voltage: np.ndarray | None = None
 
 
-def _as_index(adr: np.ndarray) -> slice | np.ndarray:
-    # A slice when the addresses are consecutive: slicing a view is far cheaper than fancy
-    # indexing, and this is read every physics step.
-    if len(adr) and np.array_equal(adr, np.arange(adr[0], adr[0] + len(adr))):
-        return slice(int(adr[0]), int(adr[0]) + len(adr))
-    return adr
-
-
-def _require(
-    kind: str, names: Sequence[str], model: mujoco.MjModel, obj: mujoco.mjtObj, path: Path
-) -> list[int]:
-    ids: list[int] = []
-    for name in names:
-        i = mujoco.mj_name2id(model, obj, name)
-        if i < 0:
-            raise ModelError(f"{path}: the model has no {kind} named {name!r} (needs {names})")
-        ids.append(i)
-    return ids
-
-
-_PARSED: dict[tuple[str, bytes], mujoco.MjModel] = {}
-"""MJCF files parsed in this process, by path and text: a batch builds K plants of one file."""
-
-
-def _load_model(path: Path) -> mujoco.MjModel:
-    """Return a new MjModel of the MJCF file ``path``: a copy of its parse, if already parsed.
-
-    The copy is MuJoCo's own (``mj_copyModel``), the same model bit for bit; the parse is
-    keyed by the file's path and text, so an edited file is parsed again.
-
-    Raises:
-        ModelError: MuJoCo could not load the file.
-    """
-    try:
-        key = (str(path), path.read_bytes())
-    except OSError as exc:
-        raise ModelError(f"{path}: MuJoCo could not load the model: {exc}") from exc
-    parsed = _PARSED.get(key)
-    if parsed is None:
-        try:
-            parsed = mujoco.MjModel.from_xml_path(str(path))
-        except Exception as exc:  # MuJoCo raises ValueError with the parser's message.
-            raise ModelError(f"{path}: MuJoCo could not load the model: {exc}") from exc
-        if len(_PARSED) >= 16:  # a few model files per process; never an unbounded cache
-            _PARSED.clear()
-        _PARSED[key] = parsed
-    return copy.deepcopy(parsed)
-
-
 class Plant:
     """The MuJoCo TRMS plant: load, reset, measure, step.
 
@@ -286,7 +139,7 @@ class Plant:
             (:class:`PlantBuffers`).
     """
 
-    def __init__(  # noqa: C901, PLR0915 - predates the complexity rules; to split (issue 24)
+    def __init__(
         self,
         model: str | Path = "trms",
         *,
@@ -298,14 +151,49 @@ class Plant:
         rig: RigConfig | None = None,
     ) -> None:
         self.path = model_path(model)
-        self.model = _load_model(self.path)
+        self.model = load_model(self.path)
         m = self.model
-        self.joint_ids = _require("joint", JOINTS, m, mujoco.mjtObj.mjOBJ_JOINT, self.path)
-        self.actuator_ids = _require(
+        has_rotors = self._find_ids()
+        self._check_structure(has_rotors, rig)
+        if timestep_s is not None:
+            if not (np.isfinite(timestep_s) and timestep_s > 0):
+                raise ModelError(f"timestep_s must be finite and > 0, got {timestep_s}")
+            m.opt.timestep = float(timestep_s)
+        self.mismatch = mismatch or Mismatch()
+        apply_mismatch(m, self.mismatch, self.dof_adr, self.actuator_ids)
+        self.nominal = nominal if nominal is not None else nominal_model(TABLE1, m.opt.timestep)
+        self.measurement = measurement or MeasurementModel()
+        if has_rotors:
+            counts = (rig or RigConfig()).encoder_counts_per_rev
+            self.measurement = with_encoders(self.measurement, counts)
+        self._sensors = SensorCorruption(self.measurement)
+        self.disturbances = tuple(disturbances)
+        self._dist_dofs = self._disturbance_dofs()
+        self.data = mujoco.MjData(m)
+        self._bind_views()
+        self.rig: Rig | None = self._make_rig(rig) if has_rotors else None
+        self._set_limits()
+        self.buffers = self._make_buffers()
+        """The live views a fast loop reads in place (:class:`PlantBuffers`)."""
+        self.reset()
+
+    def _find_ids(self) -> bool:
+        """Find the joints, actuators and sensors; return whether the model has rotor hinges."""
+        m = self.model
+        self.joint_ids = require_ids("joint", JOINTS, m, mujoco.mjtObj.mjOBJ_JOINT, self.path)
+        self.actuator_ids = require_ids(
             "actuator", ACTUATORS, m, mujoco.mjtObj.mjOBJ_ACTUATOR, self.path
         )
-        sensor_ids = _require("sensor", SENSORS, m, mujoco.mjtObj.mjOBJ_SENSOR, self.path)
-        has_rotors = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, RIG_JOINTS[0]) >= 0
+        sensor_ids = require_ids("sensor", SENSORS, m, mujoco.mjtObj.mjOBJ_SENSOR, self.path)
+        self.qpos_adr = np.array([m.jnt_qposadr[j] for j in self.joint_ids])
+        self.dof_adr = np.array([m.jnt_dofadr[j] for j in self.joint_ids])
+        self._qsl, self._dsl = as_index(self.qpos_adr), as_index(self.dof_adr)
+        self.sensor_adr = np.array([m.sensor_adr[s] for s in sensor_ids])
+        return bool(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, RIG_JOINTS[0]) >= 0)
+
+    def _check_structure(self, has_rotors: bool, rig: RigConfig | None) -> None:
+        """Refuse a model whose hinges and actuators are not the plant's (or the rig's)."""
+        m = self.model
         if has_rotors and (m.nq != 4 or m.nv != 4 or m.nu != 4):
             raise ModelError(
                 f"{self.path}: a rig model has 2 beam and 2 rotor hinges and 4 actuators"
@@ -317,73 +205,61 @@ class Plant:
                 f"{self.path}: plant.rig needs a model with rotor hinges ({', '.join(RIG_JOINTS)}),"
                 ' e.g. plant.model = "trms_rig"'
             )
-        self.qpos_adr = np.array([m.jnt_qposadr[j] for j in self.joint_ids])
-        self.dof_adr = np.array([m.jnt_dofadr[j] for j in self.joint_ids])
-        self._qsl, self._dsl = _as_index(self.qpos_adr), _as_index(self.dof_adr)
-        self.sensor_adr = np.array([m.sensor_adr[s] for s in sensor_ids])
-        if timestep_s is not None:
-            if not (np.isfinite(timestep_s) and timestep_s > 0):
-                raise ModelError(f"timestep_s must be finite and > 0, got {timestep_s}")
-            m.opt.timestep = float(timestep_s)
-        self.mismatch = mismatch or Mismatch()
-        self._apply_mismatch(self.mismatch)
-        self.nominal = nominal if nominal is not None else nominal_model(TABLE1, m.opt.timestep)
-        self.measurement = measurement or MeasurementModel()
-        if has_rotors:
-            self.measurement = _with_encoders(self.measurement, rig or RigConfig())
-        self._noise_std, self._bias, self._resolution = self.measurement.vectors()
-        self._corrupt = self.measurement.active
-        # Sensors that are only quantised (no bias, no noise anywhere): (index, step) pairs.
-        only_q = not np.any(self._noise_std) and not np.any(self._bias)
-        self._quantise_only = (
-            [(int(i), float(self._resolution[i])) for i in np.flatnonzero(self._resolution)]
-            if self._corrupt and only_q
-            else []
-        )
-        self.disturbances = tuple(disturbances)
-        self._dist_dofs = []
+
+    def _disturbance_dofs(self) -> list[int]:
+        """Return the dof address each external torque acts on, in order."""
+        dofs = []
         for dist in self.disturbances:
-            jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, dist.joint)
+            jid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, dist.joint)
             if jid < 0:
                 raise ModelError(
                     f"disturbance on unknown joint {dist.joint!r}; joints are {', '.join(JOINTS)}"
                 )
-            self._dist_dofs.append(int(m.jnt_dofadr[jid]))
-        self.ctrl_low = m.actuator_ctrlrange[self.actuator_ids, 0].copy()
-        self.ctrl_high = m.actuator_ctrlrange[self.actuator_ids, 1].copy()
-        self.data = mujoco.MjData(m)
-        # Views into MjData stay valid for its life; re-creating them per step is costly.
+            dofs.append(int(self.model.jnt_dofadr[jid]))
+        return dofs
+
+    def _bind_views(self) -> None:
+        """Keep views into MjData (valid for its life; re-creating them per step is costly)."""
         d = self.data
         self._qpos, self._qvel, self._qacc = d.qpos, d.qvel, d.qacc
         self._ctrl, self._qfrc_applied = d.ctrl, d.qfrc_applied
         self._sensordata = d.sensordata
         self._act = (int(self.actuator_ids[0]), int(self.actuator_ids[1]))
-        self.rig: Rig | None = None
-        if has_rotors:
-            try:
-                self.rig = Rig(
-                    m, rig or RigConfig(), self._act, self.dof_adr, self.qpos_adr, self.path
-                )
-            except ValueError as exc:
-                raise ModelError(str(exc)) from None
         # The thrusts delivered over the last step [N] (a view: the loop reads it every step).
-        self._thrust_view: np.ndarray = d.actuator_force[_as_index(np.array(self._act))]
+        self._thrust_view: np.ndarray = d.actuator_force[as_index(np.array(self._act))]
+        self._start: tuple[list[float], list[float]] | None = None  # (qpos, qvel) at step start
+        self._qadr = (int(self.qpos_adr[0]), int(self.qpos_adr[1]))
+        self._dofs = (int(self.dof_adr[0]), int(self.dof_adr[1]))
+        # The timestep, read once: the constructor fixes it (``timestep_s``), and reading
+        # ``model.opt.timestep`` costs two attribute look-ups per physics step.
+        self._h = float(self.model.opt.timestep)
+        self._u_applied = np.zeros(2)
+        self._qacc_start = np.full(2, np.nan)
+
+    def _make_rig(self, rig: RigConfig | None) -> Rig:
+        """Set the rig's effects up on the model (``[plant.rig]``, the published rig by default)."""
+        try:
+            return Rig(
+                self.model, rig or RigConfig(), self._act, self.dof_adr, self.qpos_adr, self.path
+            )
+        except ValueError as exc:
+            raise ModelError(str(exc)) from None
+
+    def _set_limits(self) -> None:
+        """Fix the input range: the actuators' ``ctrlrange``, or the rig's own."""
+        m = self.model
+        self.ctrl_low = m.actuator_ctrlrange[self.actuator_ids, 0].copy()
+        self.ctrl_high = m.actuator_ctrlrange[self.actuator_ids, 1].copy()
         if self.rig is not None:
             # The rig's own input range: ±2.5 V control voltages, or the thrusts they make.
             (lo1, hi1), (lo2, hi2) = self.rig.input_limits
             self.ctrl_low = np.array([lo1, lo2])
             self.ctrl_high = np.array([hi1, hi2])
         self._limits = (*map(float, self.ctrl_low), *map(float, self.ctrl_high))
-        self._start: tuple[list[float], list[float]] | None = None  # (qpos, qvel) at step start
-        self._qadr = (int(self.qpos_adr[0]), int(self.qpos_adr[1]))
-        self._dofs = (int(self.dof_adr[0]), int(self.dof_adr[1]))
-        # The timestep, read once: the constructor fixes it (``timestep_s``), and reading
-        # ``model.opt.timestep`` costs two attribute look-ups per physics step.
-        self._h = float(m.opt.timestep)
-        self._u_applied = np.zeros(2)
-        self._qacc_start = np.full(2, np.nan)
-        rig_ = self.rig
-        self.buffers = PlantBuffers(
+
+    def _make_buffers(self) -> PlantBuffers:
+        d, m, rig = self.data, self.model, self.rig
+        return PlantBuffers(
             qpos=d.qpos,
             qvel=d.qvel,
             x12_index=self._qsl,
@@ -396,14 +272,12 @@ class Plant:
             sensordata=d.sensordata,
             qfrc_applied=d.qfrc_applied,
             warning=d.warning,
-            rotor_speed_index=None if rig_ is None else _as_index(np.array(rig_.spin_dofs)),
+            rotor_speed_index=None if rig is None else as_index(np.array(rig.spin_dofs)),
             rotor_angle_index=None
-            if rig_ is None
-            else _as_index(np.array([m.jnt_qposadr[j] for j in rig_.joints])),
-            motor_voltage=None if rig_ is None else rig_.voltage_out,
+            if rig is None
+            else as_index(np.array([m.jnt_qposadr[j] for j in rig.joints])),
+            motor_voltage=None if rig is None else rig.voltage_out,
         )
-        """The live views a fast loop reads in place (:class:`PlantBuffers`)."""
-        self.reset()
 
     # ---------------------------------------------------------------- setup
     @classmethod
@@ -447,21 +321,10 @@ class Plant:
             u_max=float(m.actuator_ctrlrange[self.actuator_ids[0], 1]),
         )
 
-    MISMATCH_FIELDS = (
-        "body_mass", "body_inertia", "dof_armature", "dof_damping", "actuator_gainprm",
-    )  # fmt: skip
-    """The ``MjModel`` fields the mismatch scales: the only ones two plants of one model
-    file and timestep differ in (a lockstep batch expands exactly these per plant)."""
-
-    def _apply_mismatch(self, mm: Mismatch) -> None:
-        m = self.model
-        beam = m.body("beam").id
-        m.body_mass[beam] *= float(mm.mass)
-        m.body_inertia[beam] *= float(mm.mass)
-        m.dof_armature[self.dof_adr] *= _pair(mm.inertia, "inertia")
-        m.dof_damping[self.dof_adr] *= _pair(mm.damping, "damping")
-        # Scaling the motor gain (not the gear) makes the thrust sensor read the real force.
-        m.actuator_gainprm[self.actuator_ids, 0] *= _pair(mm.thrust_gain, "thrust_gain")
+    MISMATCH_FIELDS = MISMATCH_FIELDS
+    """The ``MjModel`` fields the mismatch scales (:data:`trms_sim.mismatch.MISMATCH_FIELDS`):
+    the only ones two plants of one model file and timestep differ in (a lockstep batch
+    expands exactly these per plant)."""
 
     # ---------------------------------------------------------------- state
     def reset(
@@ -496,9 +359,7 @@ class Plant:
             d.qvel[self.dof_adr] = x0[2:]
         if self.rig is not None and self.rig.locked_dofs:
             d.qvel[self.rig.locked_dofs] = 0.0  # a locked hinge does not move
-        self._rng = np.random.default_rng(self.measurement.seed if seed is None else seed)
-        self._noise = np.empty((0, 6))
-        self._noise_i = 0
+        self._sensors.reseed(self.measurement.seed if seed is None else seed)
         self._dist_cache = np.zeros((0, m.nv))
         self._dist_k0 = 0
         self._k = 0
@@ -568,12 +429,12 @@ class Plant:
 
     def measure(self) -> np.ndarray:
         """Return what the sensors read now: truth plus bias, noise and quantisation."""
-        return self.corrupt(self._sensordata[self.sensor_adr])
+        return self._sensors.corrupt(self._sensordata[self.sensor_adr])
 
     @property
     def corrupts(self) -> bool:
         """True when :meth:`corrupt` changes a measurement (bias, noise or quantisation)."""
-        return bool(self._corrupt)
+        return bool(self._sensors.active)
 
     def corrupt(self, y: np.ndarray) -> np.ndarray:
         """Add bias, noise and quantisation to the true measurement ``y`` in place; return it.
@@ -582,22 +443,7 @@ class Plant:
         this plant's stream: a lockstep runner that computed the truth itself calls it once
         per control instant, as :meth:`measure` would be called.
         """
-        if self._quantise_only:
-            # Quantisation alone (the rig's encoders): Python's round is numpy's (half to
-            # even), at a fraction of the masked numpy path's cost per physics step.
-            for i, res in self._quantise_only:
-                y[i] = round(float(y[i]) / res) * res
-        elif self._corrupt:
-            if self._noise_i >= len(self._noise):
-                # Draw noise in blocks: one numpy call per 4096 steps, not per step.
-                self._noise = self._rng.standard_normal((4096, 6)) * self._noise_std
-                self._noise_i = 0
-            y += self._bias + self._noise[self._noise_i]
-            self._noise_i += 1
-            q = self._resolution > 0
-            if q.any():
-                y[q] = np.round(y[q] / self._resolution[q]) * self._resolution[q]
-        return y
+        return self._sensors.corrupt(y)
 
     # ---------------------------------------------------------------- stepping
     def _disturbance_torque(self) -> np.ndarray | None:
@@ -791,29 +637,12 @@ class Plant:
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         if self.rig is not None and self.rig.dynamic:
-            A6, B6 = self.rig.linearize(self.model, x, u, eps)
+            A6, B6 = linearize_rig(self.rig, self.model, x, u, eps)
             return Linearization(A6, B6, x, u, self.model.opt.timestep)
-        m = copy.deepcopy(self.model)
-        m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
-        d = mujoco.MjData(m)
-        d.qpos[self.qpos_adr] = x[:2]
-        d.qvel[self.dof_adr] = x[2:]
-        d.ctrl[self.actuator_ids] = u
-        nv = m.nv
-        Ad = np.zeros((2 * nv, 2 * nv))
-        Bd = np.zeros((2 * nv, m.nu))
-        mujoco.mjd_transitionFD(m, d, eps, True, Ad, Bd, None, None)
-        h = m.opt.timestep
-        # Reorder MuJoCo's (dq, dqvel) tangent coordinates into the paper's state order.
-        idx = np.concatenate([self.dof_adr, nv + self.dof_adr])
-        Ad = Ad[np.ix_(idx, idx)]
-        Bd = Bd[np.ix_(idx, np.asarray(self.actuator_ids))]
-        A = np.zeros((4, 4))
-        A[0, 2] = A[1, 3] = 1.0
-        A[2:, :] = (Ad[2:, :] - np.hstack([np.zeros((2, 2)), np.eye(2)])) / h
-        B = np.zeros((4, 2))
-        B[2:, :] = Bd[2:, :] / h
-        return Linearization(A, B, x, u, h)
+        A, B = linearize_hinges(
+            self.model, self.qpos_adr, self.dof_adr, self.actuator_ids, x, u, eps
+        )
+        return Linearization(A, B, x, u, self.model.opt.timestep)
 
     def linearize_quasi_static(
         self, x: Sequence[float] | np.ndarray, u: Sequence[float] | np.ndarray, eps: float = 1e-6
@@ -830,4 +659,4 @@ class Plant:
         u = np.asarray(u, dtype=float)
         if self.rig is None or not self.rig.dynamic:
             return self.linearize(x, u, eps)
-        return self.rig.linearize_quasi_static(self.model, x, u, eps)
+        return linearize_rig_quasi_static(self.rig, self.model, x, u, eps)

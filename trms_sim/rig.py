@@ -30,14 +30,13 @@ Project order ↔ Tastemirov et al.'s symbols: x1 = φ (azimuth, the vertical hi
 
 from __future__ import annotations
 
-import copy
 import math
 from collections import deque
-from collections.abc import Callable
 
 import mujoco
 import numpy as np
 
+from trms_sim.mjcf import RIG_BODIES, RIG_JOINTS, RIG_MOTORS
 from trms_sim.rig_config import RigConfig
 from trms_sim.rig_model import (
     BEAM_MASS_KG,
@@ -64,9 +63,6 @@ __all__ = [
     "Rig",
     "RigConfig",
     "BEAM_MASS_KG",
-    "RIG_JOINTS",
-    "RIG_BODIES",
-    "RIG_MOTORS",
     "DEFAULT_PARAMETERS",
     "MAIN_ROTOR",
     "PARAMETER_SETS",
@@ -74,14 +70,6 @@ __all__ = [
     "ROTORS",
     "TAIL_ROTOR",
 ]
-
-
-RIG_JOINTS = ("rotor1_spin", "rotor2_spin")
-"""The rotor hinges of ``trms_rig.xml``, in the project's order."""
-RIG_BODIES = ("rotor1_prop", "rotor2_prop")
-"""The rotor bodies."""
-RIG_MOTORS = ("rotor1_motor", "rotor2_motor")
-"""The DC-motor actuators (ctrl = armature voltage [V])."""
 
 
 def _id(m: mujoco.MjModel, obj: mujoco.mjtObj, name: str, path: object) -> int:
@@ -423,107 +411,3 @@ class Rig:
         vo = self.voltage_out
         vo[0] = v0
         vo[1] = v1
-
-    # ---------------------------------------------------------------- linearisation
-    def _derivative_fn(
-        self, model: mujoco.MjModel
-    ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-        """Return f(x6, v) -> ẋ6 (continuous time, v the armature voltages) on a model copy."""
-        m = copy.deepcopy(model)
-        m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_FRICTIONLOSS)
-        d = mujoco.MjData(m)
-        dofs, qpos = self.beam_dofs, self.beam_qpos
-        twin = self.on_model(m)
-        spin = twin.spin_dofs
-
-        def f(x: np.ndarray, v: np.ndarray) -> np.ndarray:
-            d.qpos[:] = 0.0
-            d.qvel[:] = 0.0
-            d.qpos[qpos] = x[:2]
-            d.qvel[dofs] = x[2:4]
-            d.qvel[spin] = x[4:6]
-            d.xfrc_applied[:] = 0.0
-            d.qfrc_applied[:] = 0.0
-            mujoco.mj_kinematics(m, d)
-            twin.apply_voltage(d, float(v[0]), float(v[1]))
-            mujoco.mj_forward(m, d)
-            return np.concatenate([x[2:4], d.qacc[dofs], d.qacc[spin]])
-
-        return f
-
-    def linearize(
-        self, model: mujoco.MjModel, x: np.ndarray, u: np.ndarray, eps: float = 1e-6
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Linearise the rig with rotor states: A (6×6), B (6×2) per control volt.
-
-        Central differences of the continuous-time ẋ from ``mj_forward`` on a copy of the
-        model, x = (x1, x2, x3, x4, ω1, ω2); x may have 4 entries (the rotors then at the
-        steady speeds of the input u, in the plant's input units, which fixes the operating
-        voltages). The input of (A, B) is the control voltage (armature voltage / k_u) on both
-        input modes: a thrust command's inverse map has an infinite slope at zero thrust.
-        Coulomb friction and the input delay are left out (neither has a derivative).
-        """
-        v = self.armature_voltages(u)
-        if x.shape == (4,):
-            w = [r.steady_speed(vi) for r, vi in zip(self.rotors, v, strict=True)]
-            x = np.concatenate([x, w])
-        if x.shape != (6,) or not np.all(np.isfinite(x)):
-            raise ValueError(f"x must be 4 or 6 finite numbers (x1..x4[, ω1, ω2]), got {x!r}")
-        # The rotor speeds are of order 100 rad/s: a step relative to each state's size.
-        A, B = _central_jacobians(
-            self._derivative_fn(model), x, v, eps * np.maximum(1.0, np.abs(x)), eps
-        )
-        return A, B * np.asarray(self._ku)
-
-    def linearize_quasi_static(
-        self, model: mujoco.MjModel, x: np.ndarray, u: np.ndarray, eps: float = 1e-6
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Linearise with each rotor settled at its input's speed: A (4×4), B (4×2).
-
-        B is per unit of the plant's input (V or N). See Plant.linearize_quasi_static. The
-        input is not saturated here.
-        """
-        f = self._derivative_fn(model)
-        rotors, ku, voltage = self.rotors, self._ku, self.voltage_input
-
-        def g(xb: np.ndarray, ub: np.ndarray) -> np.ndarray:
-            w, v = [], []
-            for r, k, ui in zip(rotors, ku, ub, strict=True):
-                if voltage:
-                    v.append(k * float(ui))
-                    w.append(r.steady_speed(k * float(ui)))
-                else:
-                    s = float(ui)
-                    w.append(
-                        math.copysign(math.sqrt(abs(s) / (r.c_T_pos if s >= 0 else r.c_T_neg)), s)
-                    )
-                    v.append(r.voltage_for_thrust(s))
-            out: np.ndarray = f(np.concatenate([xb, w]), np.array(v))[:4]
-            return out
-
-        return _central_jacobians(g, x, u, np.full(4, eps), eps)
-
-
-def _central_jacobians(
-    f: Callable[[np.ndarray, np.ndarray], np.ndarray],
-    x: np.ndarray,
-    u: np.ndarray,
-    h_x: np.ndarray,
-    h_u: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Return (∂f/∂x, ∂f/∂u) at (x, u) by central differences, steps h_x (per state) and h_u.
-
-    ``f`` is a continuous-time ẋ = f(x, u), so its value has the size of x.
-    """
-    x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
-    A = np.zeros((x.size, x.size))
-    B = np.zeros((x.size, u.size))
-    for i in range(x.size):
-        e = np.zeros(x.size)
-        e[i] = h_x[i]
-        A[:, i] = (f(x + e, u) - f(x - e, u)) / (2 * h_x[i])
-    for i in range(u.size):
-        e = np.zeros(u.size)
-        e[i] = h_u
-        B[:, i] = (f(x, u + e) - f(x, u - e)) / (2 * h_u)
-    return A, B

@@ -78,8 +78,7 @@ seconds and SI units) and flip the vertical axis (2D views draw +y downwards).""
 def scene_of(model: mujoco.MjModel | None) -> Scene:
     """Return the 3D scene of a loaded model (the shipped ``trms`` model when None)."""
     from trms_sim.assets import model_path
-    from trms_sim.plant import ACTUATORS, JOINTS
-    from trms_sim.rig import RIG_JOINTS
+    from trms_sim.mjcf import ACTUATORS, JOINTS, RIG_JOINTS
 
     if model is None:
         model = mujoco.MjModel.from_xml_path(str(model_path("trms")))
