@@ -21,25 +21,35 @@ import re
 import shutil
 import signal
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 from trms_sim import __version__
-from trms_sim.config import ControllerConfig, Experiment, build_signal, dump_toml, resolved_config
+from trms_sim.config import (
+    ConfigError,
+    ControllerConfig,
+    Experiment,
+    build_signal,
+    check_safe_name,
+    dump_toml,
+    resolved_config,
+)
 from trms_sim.controller import Controller, make
 from trms_sim.disturbances import JointTorque
 from trms_sim.errors import OutputError, TrmsError
 from trms_sim.jsonio import dumps
 from trms_sim.loop import DivergenceLimits, run_closed_loop
 from trms_sim.metrics import metrics
+from trms_sim.mismatch import Mismatch
 from trms_sim.model import nominal_model
 from trms_sim.params import TABLE1
-from trms_sim.plant import MeasurementModel, Mismatch, Plant, SensorModel
+from trms_sim.plant import Plant
+from trms_sim.sensors import MeasurementModel, SensorModel
 from trms_sim.symbols import MEASUREMENT_LABELS
 from trms_sim.trajectory import Trajectory
 
@@ -52,6 +62,7 @@ __all__ = [
     "run_controller",
     "ExperimentResult",
     "run_experiment",
+    "select_controllers",
     "metrics_document",
     "partial_folder_name",
     "remove_stale_staging",
@@ -215,9 +226,9 @@ def check_buildable(exp: Experiment, base_dir: Path, source: str) -> None:
             ``run.control_period_s``, ``plant.timestep_s``, ``controllers[i].parameters``)
             when the model or a controller design is invalid.
     """
-    from trms_sim.config import ConfigError, PlantConfig
+    from trms_sim.config import PlantConfig
     from trms_sim.controller import ControllerError
-    from trms_sim.plant import ModelError
+    from trms_sim.mjcf import ModelError
 
     try:
         build_plant(exp, base_dir)
@@ -439,7 +450,24 @@ def remove_stale_staging(out: Path) -> list[Path]:
     return removed
 
 
-def run_experiment(  # noqa: C901, PLR0915 - predates the complexity rules; to split (issue 24)
+def select_controllers(exp: Experiment, only: Sequence[str] = ()) -> list[ControllerConfig]:
+    """Return the experiment's controllers named in ``only`` (all when empty), in its order.
+
+    The one check of a ``--controller`` selection, for ``trms run`` before anything runs and
+    for :func:`run_experiment`.
+
+    Raises:
+        ConfigError: a name in ``only`` is not one of the experiment's controllers; the line
+            lists those it has.
+    """
+    names = [c.name for c in exp.controllers]
+    unknown = [k for k in only if k not in names]
+    if unknown:
+        raise ConfigError(f"--controller {unknown[0]!r} is not in the experiment; it has {names}")
+    return [c for c in exp.controllers if not only or c.name in only]
+
+
+def run_experiment(
     exp: Experiment,
     resolved: dict[str, Any] | None,
     out: Path | None,
@@ -480,122 +508,197 @@ def run_experiment(  # noqa: C901, PLR0915 - predates the complexity rules; to s
         RunBusyError: another run (another process) is writing ``<out>/<folder>/``; this one
             writes nothing and never waits.
     """
-    from trms_sim.config import check_safe_name
-    from trms_sim.recording import Recorder  # the only rerun importer; loaded when recording
-
     started = datetime.now(UTC)  # the provenance block's start time
-    names = [c.name for c in exp.controllers]
-    unknown = [k for k in only if k not in names]
-    if unknown:
-        raise ValueError(f"--controller {unknown[0]!r} is not in the experiment; it has {names}")
+    chosen = select_controllers(exp, only)
     folder = check_safe_name(folder or exp.name or "", "output folder name")
-    chosen = [c for c in exp.controllers if not only or c.name in only]
-    record = exp.recording.enabled if record is None else record
+    streams = _Streams(
+        exp.recording.enabled if record is None else record, spawn, connect_url, progress_factory
+    )
     names = [c.name for c in chosen]
     # One writer per experiment folder, from the decision of where to write to the swap:
     # a second run deciding before the first swapped in would replace it unseen (issue 21).
     lock = None if out is None else _lock_experiment(out, folder)
     locked = folder
     try:
-        config_toml = dump_toml(resolved_config(exp, base_dir, names, folder))
-        kept_aside = None
-        if out is not None and not _reproduces(out / folder, config_toml):
-            # <out>/<folder>/ holds results this run would not reproduce: they stay.
-            kept_aside = out / folder
-            folder = partial_folder_name(exp, names, base_dir)
-            config_toml = dump_toml(resolved_config(exp, base_dir, names, folder))
-        staging = None
-        if out is not None:
-            staging = _make_staging(out, folder)
-        trajectories: dict[str, Trajectory] = {}
-        per_controller: dict[str, Any] = {}
-        u_lim = nominal_model(TABLE1)
-        final = None
-        late: list[int] = []  # interrupts held after the last run had finished
+        folder, config_toml, kept_aside = _choose_folder(exp, out, base_dir, names, folder)
+        staging = None if out is None else _make_staging(out, folder)
+        staged = _Staged(exp, out, folder, staging, config_toml)
         try:
-            for idx, cc in enumerate(chosen):
-                reached = [0]
-                inner = progress_factory(cc.name) if progress_factory else None
-
-                def progress(
-                    done: int,
-                    total: int,
-                    inner: Callable[[int, int], None] | None = inner,
-                    reached: list[int] = reached,
-                ) -> None:
-                    reached[0] = done
-                    if inner is not None:
-                        inner(done, total)
-
-                recorder = None
-                try:
-                    if record and (staging is not None or spawn or connect_url):
-                        # Made whole or not at all: an interrupt inside the constructor would
-                        # drop a half-made stream (Rerun warns "Dropping data"); it is taken
-                        # after it.
-                        with _deferred_interrupts() as held:
-                            recorder = Recorder(
-                                None if staging is None else staging / f"{cc.name}.rrd",
-                                recording_name=f"{folder}/{cc.name}",
-                                spawn=spawn,
-                                connect_url=connect_url,
-                                rig_rate_hz=exp.recording.rig_rate_hz,
-                            )
-                        if held:
-                            raise KeyboardInterrupt
-                    traj = run_controller(
-                        exp,
-                        cc,
-                        base_dir=base_dir,
-                        recorder=recorder,
-                        progress=progress,
-                        config_toml=config_toml,
-                    )
-                except KeyboardInterrupt:
-                    if recorder is not None:  # its run is not kept: nothing of it may linger
-                        with _deferred_interrupts():
-                            recorder.abandon()
-                    _interrupted(
-                        staging, out, folder, cc.name, reached[0] * exp.plant.timestep_s, exp,
-                        per_controller, config_toml,
-                    )  # fmt: skip
-                # A finished run is saved whole: an interrupt while it is written waits till after.
-                with _deferred_interrupts() as pending:
-                    trajectories[cc.name] = traj
-                    per_controller[cc.name] = metrics(traj, u_lim.u_min, u_lim.u_max)
-                    if exp.run.latency == "measured":
-                        # The applied inputs depended on this machine's compute times.
-                        per_controller[cc.name]["deterministic"] = False
-                    if staging is not None:
-                        _save_npz(traj, staging, cc.name)
-                if pending and idx + 1 < len(chosen):
-                    nxt = chosen[idx + 1].name
-                    _interrupted(staging, out, folder, nxt, 0.0, exp, per_controller, config_toml)
-                # An interrupt held while the last run was saved is not dropped (it was once:
-                # exit 0 after a Ctrl-C, issue 21): every run is done, so they are written
-                # whole below and the interrupt is reported after that.
-                late.extend(pending)
-            doc = metrics_document(folder, per_controller, config_toml=config_toml, started=started)
+            late = _run_all(exp, chosen, staged, streams, base_dir)
+            doc = metrics_document(
+                folder, staged.per_controller, config_toml=config_toml, started=started
+            )
+            final = None
             if staging is not None and out is not None:
-                # Every run is done: an interrupt now would only lose them, so it waits.
-                with _deferred_interrupts() as held:
-                    _write_text(staging / "metrics.json", dumps(doc) + "\n")
-                    _write_text(staging / "config.toml", config_toml)
-                    final = out / folder
-                    _swap_in(staging, final)
-                    _drop_superseded_interrupted(out, folder, config_toml)
-                late.extend(held)
+                late.extend(staged.swap_in(doc))
+                final = out / folder
             if late:
                 d = exp.run.duration_s
-                raise RunInterrupted(folder, None, d, d, list(per_controller), final)
+                raise RunInterrupted(folder, None, d, d, list(staged.per_controller), final)
         except BaseException:
             if staging is not None and staging.exists():
                 shutil.rmtree(staging, ignore_errors=True)
             raise
-        return ExperimentResult(folder, final, trajectories, doc, kept_aside)
+        return ExperimentResult(folder, final, staged.trajectories, doc, kept_aside)
     finally:
         if lock is not None and out is not None:
             _unlock_experiment(lock, out, locked)
+
+
+def _choose_folder(
+    exp: Experiment, out: Path | None, base_dir: Path, names: list[str], folder: str
+) -> tuple[str, str, Path | None]:
+    """Return (folder, its config.toml, the folder left alone or None) for this run.
+
+    ``<out>/<folder>/`` is replaced only by a run of the same config; one holding results
+    this run would not reproduce stays, and the run goes to a folder named after its config.
+    """
+    config_toml = dump_toml(resolved_config(exp, base_dir, names, folder))
+    if out is None or _reproduces(out / folder, config_toml):
+        return folder, config_toml, None
+    kept_aside = out / folder
+    folder = partial_folder_name(exp, names, base_dir)
+    return folder, dump_toml(resolved_config(exp, base_dir, names, folder)), kept_aside
+
+
+@dataclass(frozen=True)
+class _Streams:
+    """Where each run of :func:`run_experiment` streams to, besides its trajectory.
+
+    Attributes:
+        record: write ``.rrd`` files (into the staging folder).
+        spawn: also stream live to a newly spawned Rerun viewer.
+        connect_url: also stream live to the viewer at this gRPC URL.
+        progress_factory: returns a progress callback for a controller name.
+    """
+
+    record: bool
+    spawn: bool
+    connect_url: str | None
+    progress_factory: Callable[[str], Callable[[int, int], None] | None] | None
+
+
+@dataclass
+class _Staged:
+    """One experiment's outputs while its runs go on, staged to be swapped in whole.
+
+    Attributes:
+        exp: the experiment.
+        out: the output root (None: nothing is written).
+        folder: the output folder's name under ``out``.
+        staging: the hidden folder the outputs are written into (None without ``out``).
+        config_toml: the resolved config, as saved.
+        trajectories: the finished runs, by controller name.
+        per_controller: their metrics, by controller name.
+    """
+
+    exp: Experiment
+    out: Path | None
+    folder: str
+    staging: Path | None
+    config_toml: str
+    trajectories: dict[str, Trajectory] = field(default_factory=dict)
+    per_controller: dict[str, Any] = field(default_factory=dict)
+
+    def interrupted(self, controller: str, t_s: float) -> NoReturn:
+        """Keep the finished runs in ``<out>/<folder>+interrupted/`` and raise RunInterrupted."""
+        _interrupted(
+            self.staging, self.out, self.folder, controller, t_s, self.exp,
+            self.per_controller, self.config_toml,
+        )  # fmt: skip
+
+    def keep(self, name: str, traj: Trajectory) -> list[int]:
+        """Save a finished run whole; return the interrupts that came meanwhile (held)."""
+        u_lim = nominal_model(TABLE1)
+        with _deferred_interrupts() as pending:
+            self.trajectories[name] = traj
+            self.per_controller[name] = metrics(traj, u_lim.u_min, u_lim.u_max)
+            if self.exp.run.latency == "measured":
+                # The applied inputs depended on this machine's compute times.
+                self.per_controller[name]["deterministic"] = False
+            if self.staging is not None:
+                _save_npz(traj, self.staging, name)
+        return pending
+
+    def swap_in(self, doc: dict[str, Any]) -> list[int]:
+        """Write metrics.json and config.toml, swap the folder in; return held interrupts."""
+        assert self.staging is not None and self.out is not None
+        # Every run is done: an interrupt now would only lose them, so it waits.
+        with _deferred_interrupts() as held:
+            _write_text(self.staging / "metrics.json", dumps(doc) + "\n")
+            _write_text(self.staging / "config.toml", self.config_toml)
+            _swap_in(self.staging, self.out / self.folder)
+            _drop_superseded_interrupted(self.out, self.folder, self.config_toml)
+        return held
+
+
+def _run_all(
+    exp: Experiment,
+    chosen: list[ControllerConfig],
+    staged: _Staged,
+    streams: _Streams,
+    base_dir: Path,
+) -> list[int]:
+    """Run and keep each chosen controller in turn; return the interrupts held after the last."""
+    late: list[int] = []
+    for idx, cc in enumerate(chosen):
+        traj = _run_streamed(exp, cc, staged, streams, base_dir)
+        pending = staged.keep(cc.name, traj)
+        if pending and idx + 1 < len(chosen):
+            staged.interrupted(chosen[idx + 1].name, 0.0)
+        # An interrupt held while the last run was saved is not dropped (it was once: exit 0
+        # after a Ctrl-C, issue 21): every run is done, so they are written whole after this
+        # and the interrupt is reported after that.
+        late.extend(pending)
+    return late
+
+
+def _run_streamed(
+    exp: Experiment, cc: ControllerConfig, staged: _Staged, streams: _Streams, base_dir: Path
+) -> Trajectory:
+    """Run one controller, recording and reporting progress; keep what is done on Ctrl-C."""
+    reached = [0]
+    inner = streams.progress_factory(cc.name) if streams.progress_factory else None
+
+    def progress(done: int, total: int) -> None:
+        reached[0] = done
+        if inner is not None:
+            inner(done, total)
+
+    recorder = None
+    try:
+        if streams.record and (staged.staging is not None or streams.spawn or streams.connect_url):
+            # Made whole or not at all: an interrupt inside the constructor would drop a
+            # half-made stream (Rerun warns "Dropping data"); it is taken after it.
+            with _deferred_interrupts() as held:
+                recorder = _recorder(exp, cc, staged, streams)
+            if held:
+                raise KeyboardInterrupt
+        return run_controller(
+            exp,
+            cc,
+            base_dir=base_dir,
+            recorder=recorder,
+            progress=progress,
+            config_toml=staged.config_toml,
+        )
+    except KeyboardInterrupt:
+        if recorder is not None:  # its run is not kept: nothing of it may linger
+            with _deferred_interrupts():
+                recorder.abandon()
+        staged.interrupted(cc.name, reached[0] * exp.plant.timestep_s)
+
+
+def _recorder(exp: Experiment, cc: ControllerConfig, staged: _Staged, streams: _Streams) -> Any:
+    from trms_sim.recording import Recorder  # the only rerun importer; loaded when recording
+
+    return Recorder(
+        None if staged.staging is None else staged.staging / f"{cc.name}.rrd",
+        recording_name=f"{staged.folder}/{cc.name}",
+        spawn=streams.spawn,
+        connect_url=streams.connect_url,
+        rig_rate_hz=exp.recording.rig_rate_hz,
+    )
 
 
 def _interrupted(
@@ -607,7 +710,7 @@ def _interrupted(
     exp: Experiment,
     per_controller: dict[str, Any],
     config_toml: str,
-) -> None:
+) -> NoReturn:
     with _deferred_interrupts():  # a second Ctrl-C must not lose what is being kept
         kept = _keep_interrupted(
             staging, out, folder, controller, t_s, exp, per_controller, config_toml

@@ -36,6 +36,7 @@ from trms_sim.errors import EXIT_INTERRUPTED, BadInputError, ViewerError
 
 if TYPE_CHECKING:
     from trms_sim.config import Experiment
+    from trms_sim.experiment import ExperimentResult
 
 __all__ = ["validate", "run", "list_", "resolve_experiment", "bad_input_errors"]
 
@@ -76,17 +77,29 @@ def resolve_experiment(arg: Path, *, raise_: bool = False) -> Path:
     return path
 
 
-def _load(
-    config: Path, overrides: list[str], duration: float | None, seed: int | None
+def _load_checked(
+    path: Path, overrides: list[str], duration: float | None, seed: int | None
 ) -> tuple[Experiment, dict[str, Any]]:
+    """Load an experiment with the command line's overrides, and build it once.
+
+    The one check of an experiment file for ``trms validate`` and ``trms run``: the schema
+    (:func:`~trms_sim.config.load_experiment`), then the plant and every controller design
+    (:func:`~trms_sim.experiment.check_buildable`).
+
+    Raises:
+        BadInputError: one line naming the file and the key.
+    """
     from trms_sim.config import load_experiment
+    from trms_sim.experiment import check_buildable
 
     extra = list(overrides)
     if duration is not None:
         extra.append(f"run.duration_s={duration!r}")
     if seed is not None:
         extra.append(f"run.seed={seed}")
-    return load_experiment(config, extra)
+    exp, resolved = load_experiment(path, extra)
+    check_buildable(exp, path.parent, str(path))
+    return exp, resolved
 
 
 def validate(
@@ -105,15 +118,12 @@ def validate(
     stdout; the error, one line naming the file and the key, on stderr). With --json, one
     document on stdout lists every file with ``ok`` and its ``error``. Exit 2 if any is bad.
     """
-    from trms_sim.experiment import check_buildable
-
     bad = bad_input_errors()
     checked: list[dict[str, Any]] = []
     for arg in configs:
         try:
             path = resolve_experiment(arg, raise_=True)
-            exp, _ = _load(path, set_, None, None)
-            check_buildable(exp, path.parent, str(path))
+            exp, _ = _load_checked(path, set_, None, None)
         except (*bad, _NotAnExperimentError) as exc:  # type: ignore[misc]  # a tuple built at run time
             warn(f"error: {exc}")
             checked.append({"config": str(arg), "ok": False, "error": str(exc)})
@@ -137,7 +147,7 @@ def validate(
         raise typer.Exit(2)
 
 
-def run(  # noqa: C901 - predates the complexity rules; to split (issue 24)
+def run(
     configs: Annotated[
         list[Path], typer.Argument(help="Experiment TOML files, or shipped experiment names.")
     ],
@@ -170,17 +180,76 @@ def run(  # noqa: C901 - predates the complexity rules; to split (issue 24)
     <out>/<experiment>+<hash>/ and says so; --set name=NAME names the folder. Ctrl-C keeps the
     controllers that had finished in <out>/<folder>+interrupted/ and exits 130.
     """
-    from trms_sim.experiment import RunBusyError, RunInterrupted, check_buildable, run_experiment
-
     if spawn and connect:
         raise fail("--spawn and --connect exclude each other")
+    loaded = _load_all(configs, controller, set_, duration, seed, out)
+    options = {
+        "only": controller,
+        "record": False if no_record else None,
+        "spawn": spawn,
+        "connect_url": connect,
+    }
+    diverged = []
+    documents = []
+    with _sigterm_as_interrupt():
+        for path, exp, resolved in loaded:
+            result = _run_one(path, exp, resolved, out, quiet or json_, options)
+            for name in result.diverged:
+                tr = result.trajectories[name]
+                warn(f"{path}: {name} {tr.status}: {tr.failure}")
+                diverged.append(name)
+            if json_:
+                documents.append(_run_document(path, result))
+            elif not quiet:
+                _print_result(result)
+    if json_:
+        print_json({"runs": documents})
+    if diverged:
+        raise typer.Exit(1)
+
+
+def _run_one(
+    path: Path,
+    exp: Experiment,
+    resolved: dict[str, Any],
+    out: Path,
+    quiet: bool,
+    options: dict[str, Any],
+) -> ExperimentResult:
+    """Run one loaded experiment; each way it can stop becomes its exit code and one line."""
+    from trms_sim.experiment import RunBusyError, RunInterrupted, run_experiment
+
+    try:
+        with _Progress(quiet, exp.run.duration_s) as factory:
+            return run_experiment(
+                exp, resolved, out, base_dir=path.parent, progress_factory=factory, **options
+            )
+    except RunInterrupted as exc:
+        raise fail(f"{path}: {exc}", EXIT_INTERRUPTED) from None
+    except (RunBusyError, ViewerError) as exc:  # exit 2: refused before anything ran
+        raise fail(str(exc)) from None
+    except bad_input_errors() as exc:
+        raise fail(f"{path}: {exc}" if str(path) not in str(exc) else str(exc)) from None
+
+
+def _load_all(
+    configs: list[Path],
+    controller: list[str],
+    set_: list[str],
+    duration: float | None,
+    seed: int | None,
+    out: Path,
+) -> list[tuple[Path, Experiment, dict[str, Any]]]:
+    """Validate and build every experiment (and the ``--controller`` choice) before any runs."""
+    from trms_sim.config import ConfigError
+    from trms_sim.experiment import select_controllers
+
     bad = bad_input_errors()
     loaded = []
-    for arg in configs:  # validate and build everything before running anything
+    for arg in configs:
         path = resolve_experiment(arg)
         try:
-            exp, resolved = _load(path, set_, duration, seed)
-            check_buildable(exp, path.parent, str(path))
+            exp, resolved = _load_checked(path, set_, duration, seed)
         except bad as exc:
             raise fail(str(exc)) from None
         except KeyboardInterrupt:
@@ -189,66 +258,38 @@ def run(  # noqa: C901 - predates the complexity rules; to split (issue 24)
                 f"nothing was run and nothing written in {out}",
                 EXIT_INTERRUPTED,
             ) from None
-        names = [c.name for c in exp.controllers]
-        unknown = [k for k in controller if k not in names]
-        if unknown:
-            raise fail(
-                f"{path}: --controller {unknown[0]!r} is not in the experiment; it has {names}"
-            )
+        try:
+            select_controllers(exp, controller)
+        except ConfigError as exc:
+            raise fail(f"{path}: {exc}") from None
         loaded.append((path, exp, resolved))
-    diverged = []
-    documents = []
-    with _sigterm_as_interrupt():
-        for path, exp, resolved in loaded:
-            try:
-                with _Progress(quiet or json_, exp.run.duration_s) as factory:
-                    result = run_experiment(
-                        exp,
-                        resolved,
-                        out,
-                        base_dir=path.parent,
-                        only=controller,
-                        record=False if no_record else None,
-                        spawn=spawn,
-                        connect_url=connect,
-                        progress_factory=factory,
-                    )
-            except RunInterrupted as exc:
-                raise fail(f"{path}: {exc}", EXIT_INTERRUPTED) from None
-            except (RunBusyError, ViewerError) as exc:  # exit 2: refused before anything ran
-                raise fail(str(exc)) from None
-            except bad as exc:
-                raise fail(f"{path}: {exc}" if str(path) not in str(exc) else str(exc)) from None
-            for name in result.diverged:
-                tr = result.trajectories[name]
-                warn(f"{path}: {name} {tr.status}: {tr.failure}")
-                diverged.append(name)
-            if json_:
-                documents.append(
-                    {
-                        "config": str(path),
-                        "experiment": result.name,
-                        "out_dir": None if result.out_dir is None else str(result.out_dir),
-                        "left_alone": None if result.left_alone is None else str(result.left_alone),
-                        "diverged": result.diverged,
-                        "metrics": result.metrics,
-                    }
-                )
-            elif not quiet:
-                from trms_sim.cli.output import print_metrics_table
+    return loaded
 
-                print_metrics_table(result.metrics)
-                note = ""
-                if result.left_alone is not None:
-                    note = (
-                        f" ({result.left_alone} holds a run this one does not reproduce and is "
-                        "left as it was; name a run with --set name=NAME)"
-                    )
-                say(f"wrote {result.out_dir}{note}")
-    if json_:
-        print_json({"runs": documents})
-    if diverged:
-        raise typer.Exit(1)
+
+def _run_document(path: Path, result: ExperimentResult) -> dict[str, Any]:
+    """Return one run's entry of ``trms run --json``."""
+    return {
+        "config": str(path),
+        "experiment": result.name,
+        "out_dir": None if result.out_dir is None else str(result.out_dir),
+        "left_alone": None if result.left_alone is None else str(result.left_alone),
+        "diverged": result.diverged,
+        "metrics": result.metrics,
+    }
+
+
+def _print_result(result: ExperimentResult) -> None:
+    """Print one run's metrics table and where it was written."""
+    from trms_sim.cli.output import print_metrics_table
+
+    print_metrics_table(result.metrics)
+    note = ""
+    if result.left_alone is not None:
+        note = (
+            f" ({result.left_alone} holds a run this one does not reproduce and is "
+            "left as it was; name a run with --set name=NAME)"
+        )
+    say(f"wrote {result.out_dir}{note}")
 
 
 @contextlib.contextmanager
