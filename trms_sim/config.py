@@ -30,7 +30,7 @@ from pydantic import (
 
 from trms_sim import signals as sig
 from trms_sim.errors import BadInputError
-from trms_sim.quantities import Finite, NonNeg, Pos, Seed
+from trms_sim.quantities import Finite, NonNeg, Pos, Seed, whole_steps
 from trms_sim.rig_config import RigConfig
 
 __all__ = [
@@ -311,8 +311,7 @@ class Experiment(_Strict):
     def _check_period_and_labels(self) -> Experiment:
         dt = self.plant.timestep_s
         period = self.run.control_period_s or dt
-        ratio = period / dt
-        if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
+        if whole_steps(period, dt) is None:
             raise ValueError(
                 f"run.control_period_s: {period} s is not a whole multiple of "
                 f"plant.timestep_s = {dt} s"
