@@ -32,10 +32,11 @@ import numpy as np
 import scipy.optimize as sopt
 
 from trms_sim.errors import TrmsError
-from trms_sim.plant import MEASUREMENT_LABELS, ModelError, Plant
+from trms_sim.mjcf import ModelError
+from trms_sim.plant import Plant
 from trms_sim.rig_config import RigConfig
 from trms_sim.statespace import RIG_STATE_LABELS
-from trms_sim.symbols import STATE_LABELS
+from trms_sim.symbols import MEASUREMENT_LABELS, STATE_LABELS
 
 if TYPE_CHECKING:
     from trms_sim.config import Experiment
@@ -175,7 +176,7 @@ class PlantDesign:
             B[:, i] = (self.dynamics(x, u + e) - self.dynamics(x, u - e)) / (2 * h)
         return A, B
 
-    def trim(self, angles_rad: Sequence[float] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noqa: C901 - predates the complexity rules; to split (issue 24)
+    def trim(self, angles_rad: Sequence[float] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Return a steady state (x*, u*) that holds the beam at the given angles.
 
         x* = (x1, x2, 0, 0[, ω1*, ω2*]): the input u* and the rotor speeds are solved with
@@ -192,55 +193,23 @@ class PlantDesign:
         q = np.asarray(angles_rad, dtype=float)
         if q.shape != (2,) or not np.all(np.isfinite(q)):
             raise ValueError(f"angles must be 2 finite numbers (x1, x2) [rad], got {q!r}")
-        ne = self.n_x - 4  # the extra (rotor) states
-
-        def state(w: np.ndarray) -> np.ndarray:
-            return np.concatenate([q, np.zeros(2), w])
-
-        def residual(z: np.ndarray) -> np.ndarray:
-            return self.dynamics(state(z[2:]), z[:2])[2:]
-
         best: tuple[float, np.ndarray] | None = None
-        for s1 in (1.0, -1.0):
-            for s2 in (1.0, -1.0):
-                u0 = 0.25 * np.array(
-                    [
-                        self.u_max[0] if s1 > 0 else self.u_min[0],
-                        self.u_max[1] if s2 > 0 else self.u_min[1],
-                    ]
-                )
-                w0 = np.zeros(ne)
-                if ne:
-
-                    def rotors(w: np.ndarray, u0: np.ndarray = u0) -> np.ndarray:
-                        return self.dynamics(state(w), u0)[4:]
-
-                    w0 = sopt.least_squares(
-                        rotors,
-                        np.ones(ne),
-                        xtol=1e-14,
-                        ftol=1e-14,
-                        gtol=1e-14,
-                    ).x
-                sol = sopt.least_squares(
-                    residual,
-                    np.concatenate([u0, w0]),
-                    x_scale="jac",
-                    xtol=1e-15,
-                    ftol=1e-15,
-                    gtol=1e-15,
-                    max_nfev=200,
-                )
-                u = sol.x[:2]
-                if np.any(u < self.u_min) or np.any(u > self.u_max):
-                    continue
-                res = float(np.max(np.abs(residual(sol.x))))
-                if best is None or res < best[0]:
-                    best = (res, sol.x)
-                if res <= _TRIM_TOL:
-                    break  # a steady state: the other trial inputs would only cost time
-            if best is not None and best[0] <= _TRIM_TOL:
-                break
+        for s1, s2 in ((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)):
+            u0 = 0.25 * np.array(
+                [
+                    self.u_max[0] if s1 > 0 else self.u_min[0],
+                    self.u_max[1] if s2 > 0 else self.u_min[1],
+                ]
+            )
+            z = self._trim_from(q, u0)
+            u = z[:2]
+            if np.any(u < self.u_min) or np.any(u > self.u_max):
+                continue
+            res = float(np.max(np.abs(self._trim_residual(q, z))))
+            if best is None or res < best[0]:
+                best = (res, z)
+            if res <= _TRIM_TOL:
+                break  # a steady state: the other trial inputs would only cost time
         if best is None or best[0] > _TRIM_ACCEPT:
             raise TrimError(
                 f"{self.path.name}: no steady state holds x1, x2 = {q.tolist()} rad within the "
@@ -248,7 +217,46 @@ class PlantDesign:
                 + ("" if best is None else f" (best residual {best[0]:.3g} rad/s²)")
             )
         z = best[1]
-        return state(z[2:]), z[:2].copy()
+        return _held_state(q, z[2:]), z[:2].copy()
+
+    def _trim_residual(self, q: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Return the accelerations (and rotor rates) at the angles q under z = (u*, ω*)."""
+        return self.dynamics(_held_state(q, z[2:]), z[:2])[2:]
+
+    def _trim_from(self, q: np.ndarray, u0: np.ndarray) -> np.ndarray:
+        """Solve for z = (u*, ω*) holding the angles q, from the trial input u0.
+
+        The rotor speeds start from their steady values at u0 (the rotor rows alone, solved
+        first); then u and the speeds together zero every acceleration.
+        """
+        ne = self.n_x - 4  # the extra (rotor) states
+        w0 = np.zeros(ne)
+        if ne:
+
+            def rotors(w: np.ndarray) -> np.ndarray:
+                return self.dynamics(_held_state(q, w), u0)[4:]
+
+            w0 = sopt.least_squares(rotors, np.ones(ne), xtol=1e-14, ftol=1e-14, gtol=1e-14).x
+
+        def residual(z: np.ndarray) -> np.ndarray:
+            return self._trim_residual(q, z)
+
+        sol = sopt.least_squares(
+            residual,
+            np.concatenate([u0, w0]),
+            x_scale="jac",
+            xtol=1e-15,
+            ftol=1e-15,
+            gtol=1e-15,
+            max_nfev=200,
+        )
+        z: np.ndarray = sol.x
+        return z
+
+
+def _held_state(q: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Return the state at rest at the angles q [rad], rotor speeds w [rad/s] (if any)."""
+    return np.concatenate([q, np.zeros(2), w])
 
 
 def design_model(exp: Experiment, base_dir: Path = Path(".")) -> PlantDesign:
