@@ -6,6 +6,7 @@ Every scalar series, the other components, the static data, the provenance and t
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -90,7 +91,7 @@ def _last_row(rb: pa.RecordBatch) -> tuple[int, int]:
     return i, keys[i]
 
 
-def read_contents(path: str | Path) -> RecordingContents:  # noqa: C901 - predates the complexity rules; to split (issue 24)
+def read_contents(path: str | Path) -> RecordingContents:
     """Read an ``.rrd`` file written by :class:`Recorder` (works on files closed early too).
 
     Args:
@@ -113,36 +114,11 @@ def read_contents(path: str | Path) -> RecordingContents:  # noqa: C901 - predat
             continue
         entities.add(ent)
         rb = chunk.to_record_batch()
-        names = rb.schema.names
         if chunk.is_static:
-            if rb.num_rows == 0:
-                continue
-            last, row_key = _last_row(rb)
-            for j, f in enumerate(rb.schema):
-                if (f.metadata or {}).get(b"rerun:kind") != b"data":
-                    continue
-                comp = f.metadata.get(b"rerun:component", f.name.encode()).decode()
-                key = (ent, comp)
-                # Static data can be rewritten (meta/run at finish): the newest write wins.
-                if key not in static_rows or row_key >= static_rows[key][0]:
-                    static_rows[key] = (row_key, rb.column(j)[last].as_py())
-            continue
-        if TIMELINE not in names:
-            continue
-        t = rb.column(TIMELINE).cast(pa.int64()).to_numpy(zero_copy_only=False) * 1e-9
-        for j, f in enumerate(rb.schema):
-            if (f.metadata or {}).get(b"rerun:kind") != b"data":
-                continue
-            comp = f.metadata.get(b"rerun:component", f.name.encode()).decode()
-            temporal.setdefault((ent, comp), []).append((t, _list_values(rb.column(j))))
-    for (ent, comp), parts in temporal.items():
-        tv = _concat(parts)
-        if comp == SCALAR.component:
-            out.scalars[ent] = tv
-        else:
-            out.components[(ent, comp)] = tv
-    for (ent, comp), (_, vals) in static_rows.items():
-        out.static.setdefault(ent, {})[comp] = vals
+            _read_static(ent, rb, static_rows)
+        elif TIMELINE in rb.schema.names:
+            _read_temporal(ent, rb, temporal)
+    _fill(out, temporal, static_rows)
     out.entities = sorted(entities)
     text = "TextDocument:text"
     run = out.static.get("meta/run", {}).get(text)
@@ -153,6 +129,55 @@ def read_contents(path: str | Path) -> RecordingContents:  # noqa: C901 - predat
         out.provenance["config_toml"] = cfg[0]
     out.blueprint = _read_blueprint(reader)
     return out
+
+
+def _fill(
+    out: RecordingContents,
+    temporal: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]],
+    static_rows: dict[tuple[str, str], tuple[int, list[Any]]],
+) -> None:
+    """Put the gathered series (scalars apart) and static rows into ``out``."""
+    for (ent, comp), parts in temporal.items():
+        tv = _concat(parts)
+        if comp == SCALAR.component:
+            out.scalars[ent] = tv
+        else:
+            out.components[(ent, comp)] = tv
+    for (ent, comp), (_, vals) in static_rows.items():
+        out.static.setdefault(ent, {})[comp] = vals
+
+
+def _data_columns(rb: pa.RecordBatch) -> Iterator[tuple[int, str]]:
+    """Yield (column index, component name) of a chunk's data columns."""
+    for j, f in enumerate(rb.schema):
+        if (f.metadata or {}).get(b"rerun:kind") != b"data":
+            continue
+        yield j, f.metadata.get(b"rerun:component", f.name.encode()).decode()
+
+
+def _read_static(
+    ent: str, rb: pa.RecordBatch, static_rows: dict[tuple[str, str], tuple[int, list[Any]]]
+) -> None:
+    """Keep a static chunk's last row per component, the newest write winning."""
+    if rb.num_rows == 0:
+        return
+    last, row_key = _last_row(rb)
+    for j, comp in _data_columns(rb):
+        key = (ent, comp)
+        # Static data can be rewritten (meta/run at finish): the newest write wins.
+        if key not in static_rows or row_key >= static_rows[key][0]:
+            static_rows[key] = (row_key, rb.column(j)[last].as_py())
+
+
+def _read_temporal(
+    ent: str,
+    rb: pa.RecordBatch,
+    temporal: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]],
+) -> None:
+    """Append a temporal chunk's (times [s], values) per component."""
+    t = rb.column(TIMELINE).cast(pa.int64()).to_numpy(zero_copy_only=False) * 1e-9
+    for j, comp in _data_columns(rb):
+        temporal.setdefault((ent, comp), []).append((t, _list_values(rb.column(j))))
 
 
 def _read_blueprint(reader: RrdReader) -> list[dict[str, Any]]:

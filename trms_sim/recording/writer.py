@@ -195,7 +195,7 @@ class Recorder:
         ViewerError: ``spawn=True`` and no viewer could start (no display, or it exited).
     """
 
-    def __init__(  # noqa: C901, PLR0915 - predates the complexity rules; to split (issue 24)
+    def __init__(
         self,
         path: Path | None,
         *,
@@ -222,11 +222,35 @@ class Recorder:
         # An explicit stream, never the global one, so that recordings never cross (tests and
         # sweeps may hold several at once).
         self._rec = rr.RecordingStream(application_id)
-        # The .rrd goes through a binary stream that THIS object writes to the file, not through
-        # Rerun's FileSink: a FileSink that hits a full disk or a vanished folder only logs an
-        # error from its writer thread (flush says "File-writer thread shut down prematurely",
-        # without the OS error), and disconnect() could then hang for ever. Written here, the
-        # OS error is ours to raise, with the path, and nothing waits on a dead thread.
+        self._open_sinks(spawn, connect_url)
+        self._rec.send_recording_name(recording_name)
+        self._meta: dict[str, Any] = {}
+        self._started = False
+        self._finished = False
+        self._closed = False
+        # Pending rows: physics [_sent, _pending_stop) of the latest trajectory seen.
+        self._traj: Trajectory | None = None
+        self._sent = 0
+        self._pending_stop = 0
+        self._last_send = -np.inf
+        self._tel_keys: tuple[str, ...] = ()
+        self._ctrl_schema: pa.Schema | None = None
+        self._phys_schema: pa.Schema | None = None
+        self._rig_schema: pa.Schema | None = None
+        self._scene: Scene | None = None
+        self._rotors = False
+        self._x_hat = False
+        self._d_hat = False
+
+    def _open_sinks(self, spawn: bool, connect_url: str | None) -> None:
+        """Open the file and the viewers the recording goes to, before anything is logged.
+
+        The .rrd goes through a binary stream that THIS object writes to the file, not through
+        Rerun's FileSink: a FileSink that hits a full disk or a vanished folder only logs an
+        error from its writer thread (flush says "File-writer thread shut down prematurely",
+        without the OS error), and disconnect() could then hang for ever. Written here, the
+        OS error is ours to raise, with the path, and nothing waits on a dead thread.
+        """
         self._stream: Any = None
         self._file: Any = None
         if spawn:  # first: a viewer that cannot start must fail before any file is opened
@@ -253,24 +277,6 @@ class Recorder:
             self._rec.set_sinks(*sinks)
             if self._stream is not None:
                 self._stream.read(flush=False)
-        self._rec.send_recording_name(recording_name)
-        self._meta: dict[str, Any] = {}
-        self._started = False
-        self._finished = False
-        self._closed = False
-        # Pending rows: physics [_sent, _pending_stop) of the latest trajectory seen.
-        self._traj: Trajectory | None = None
-        self._sent = 0
-        self._pending_stop = 0
-        self._last_send = -np.inf
-        self._tel_keys: tuple[str, ...] = ()
-        self._ctrl_schema: pa.Schema | None = None
-        self._phys_schema: pa.Schema | None = None
-        self._rig_schema: pa.Schema | None = None
-        self._scene: Scene | None = None
-        self._rotors = False
-        self._x_hat = False
-        self._d_hat = False
 
     # ---------------------------------------------------------------------------------------
 
