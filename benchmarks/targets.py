@@ -184,9 +184,9 @@ def _whole_runs(
     ]
 
 
-def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:  # noqa: C901, PLR0915 - predates the complexity rules; to split (issue 24)
-    """Return the targets table rows for a results document."""
-    rows = []
+def _per_step_rows(doc: dict[str, Any]) -> list[dict[str, Any]]:
+    """Return the controllers' per-step compute rows."""
+    rows: list[dict[str, Any]] = []
     ib = _impc_bound(doc)
     for scen in SCENARIOS:
         st = _get(doc, "per_step", scen, "impc")
@@ -210,6 +210,12 @@ def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:  # noqa: C901, PLR091
         st = _get(doc, "per_step", scen, "dob_mpc")
         if st:
             rows.append(_row(f"DOB-MPC p99 per step ({scen})", 15, st.get("p99_us"), "µs", "max"))
+    return rows
+
+
+def _peer_rows(doc: dict[str, Any]) -> list[dict[str, Any]]:
+    """Return the rows against the peer MPC implementations (cvxpy, do-mpc)."""
+    rows: list[dict[str, Any]] = []
     peers = _get(doc, "peers", "results") or []
     window = {r["peer"]: r for r in peers if r.get("sample") == "window"}
     wang = [r for r in peers if "Wang" in r["peer"] and r.get("sample") == "spread"]
@@ -246,6 +252,12 @@ def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:  # noqa: C901, PLR091
         rows.append(
             _row(f"faster per step than {prefix} (×)", limit, best["ratio_p50"], "×", "min", note)
         )
+    return rows
+
+
+def _layer_rows(doc: dict[str, Any]) -> list[dict[str, Any]]:
+    """Return the whole-run, recording-size and rig-plant rows of the layers benchmark."""
+    rows: list[dict[str, Any]] = []
     for scen in SCENARIOS:
         L = _get(doc, "layers", scen)
         if not L:
@@ -283,7 +295,12 @@ def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:  # noqa: C901, PLR091
                 f"{L['rig_plant']['per_step_us']:.1f} on trms_rig",
             )
         )
-    rows += rig_rows(doc)
+    return rows
+
+
+def _e2e_rows(doc: dict[str, Any]) -> list[dict[str, Any]]:
+    """Return the end-to-end ``trms run`` wall-time row."""
+    rows: list[dict[str, Any]] = []
     e2e = _get(doc, "e2e", "wall_s")
     if e2e:
         w = e2e
@@ -294,6 +311,14 @@ def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:  # noqa: C901, PLR091
         rows.append(
             _row(f"`{doc['e2e']['command']}` wall, median", 3.0, w["trms run"], "s", "max", bound)
         )
+    return rows
+
+
+def evaluate(doc: dict[str, Any]) -> list[dict[str, Any]]:
+    """Return the targets table rows for a results document."""
+    rows = _per_step_rows(doc) + _peer_rows(doc) + _layer_rows(doc)
+    rows += rig_rows(doc)
+    rows += _e2e_rows(doc)
     rows += raised(doc)
     return rows
 

@@ -293,7 +293,43 @@ def _describe(r: dict[str, Any]) -> str:
     )
 
 
-def results_markdown(by: dict[tuple[str, str], list[dict[str, Any]]], n_runs: int) -> str:  # noqa: C901 - predates the complexity rules; to split (issue 24)
+def _tracking_range(ok_f: list[float]) -> tuple[float, float] | None:
+    """Return the contiguous range of f around the rig's own f = 1 within ``ok_f``, if any."""
+    if 1.0 not in ok_f:
+        return None
+    k = FACTORS.index(1.0)
+    a = b = k
+    while a > 0 and FACTORS[a - 1] in ok_f:
+        a -= 1
+    while b < len(FACTORS) - 1 and FACTORS[b + 1] in ok_f:
+        b += 1
+    return FACTORS[a], FACTORS[b]
+
+
+def _summary(by: dict[tuple[str, str], list[dict[str, Any]]], label: str, name: str) -> str:
+    """Return where one controller tracks on both scenarios, in words."""
+    _, t2 = rig_time_constants()
+    ok_f = [
+        f
+        for f in FACTORS
+        if all(
+            any(float(r[FACTOR_KEY]) == f and r["tracks"] for r in by.get((sc, label), []))
+            for sc in SCENARIOS
+        )
+    ]
+    if not ok_f:
+        return f"{name}: at no f of the sweep"
+    # The contiguous range of f around the rig (f = 1) over which it tracks on both.
+    span = _tracking_range(ok_f)
+    return f"{name}: on both scenarios at f = {', '.join(f'{f:g}' for f in ok_f)}" + (
+        f" (contiguously from f = {span[0]:g} to {span[1]:g}, main rotor τ {span[0] * t2:.3g}–"
+        f"{span[1] * t2:.3g} s)"
+        if span is not None
+        else " (not at the rig's own f = 1)"
+    )
+
+
+def results_markdown(by: dict[tuple[str, str], list[dict[str, Any]]], n_runs: int) -> str:
     """Return the table: each controller's outcome at every f, and its tracking range."""
     t1, t2 = rig_time_constants()
     rows = []
@@ -303,38 +339,7 @@ def results_markdown(by: dict[tuple[str, str], list[dict[str, Any]]], n_runs: in
             if not runs:
                 continue
             rows.append([scenario, name, *[_describe(r) for r in runs]])
-    summary = []
-    for label, name in CONTROLLERS:
-        ok_f = [
-            f
-            for f in FACTORS
-            if all(
-                any(float(r[FACTOR_KEY]) == f and r["tracks"] for r in by.get((sc, label), []))
-                for sc in SCENARIOS
-            )
-        ]
-        if not ok_f:
-            summary.append(f"{name}: at no f of the sweep")
-            continue
-        # The contiguous range of f around the rig (f = 1) over which it tracks on both.
-        lo = hi = None
-        if 1.0 in ok_f:
-            k = FACTORS.index(1.0)
-            a = b = k
-            while a > 0 and FACTORS[a - 1] in ok_f:
-                a -= 1
-            while b < len(FACTORS) - 1 and FACTORS[b + 1] in ok_f:
-                b += 1
-            lo, hi = FACTORS[a], FACTORS[b]
-        summary.append(
-            f"{name}: on both scenarios at f = {', '.join(f'{f:g}' for f in ok_f)}"
-            + (
-                f" (contiguously from f = {lo:g} to {hi:g}, main rotor τ {lo * t2:.3g}–"
-                f"{hi * t2:.3g} s)"
-                if lo is not None and hi is not None
-                else " (not at the rig's own f = 1)"
-            )
-        )
+    summary = [_summary(by, label, name) for label, name in CONTROLLERS]
     header = ["scenario", "controller", *[f"f = {f:g} (τ main {f * t2:.3g} s)" for f in FACTORS]]
     return (
         f"`experiments/sweeps/rotor_lag.toml`, {n_runs} runs on the real rig: f scales both "

@@ -7,6 +7,7 @@ so no key is documented by hand; ``tests/test_docs_current.py`` checks the block
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -23,20 +24,26 @@ ROOT = Path(__file__).resolve().parent.parent
 COMMAND = "python -m tools.schema_table"
 
 
-def _type_name(ann: Any) -> str:  # noqa: C901 - predates the complexity rules; to split (issue 24)
+def _bounds(metadata: Sequence[Any]) -> list[str]:
+    """Return the numeric bounds of an ``Annotated`` field's metadata (``> 0``, ``<= 2**63``)."""
+    bounds = []
+    for meta in metadata:
+        for attr, sym in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
+            for m in getattr(meta, "metadata", [meta]):
+                if getattr(m, attr, None) is not None:
+                    v = getattr(m, attr)
+                    bounds.append(f"{sym} {'2**63' if v == SEED_LIMIT else v}")
+    return bounds
+
+
+def _type_name(ann: Any) -> str:
     """Return a short human name for a field annotation (``float > 0``, ``[float, float]``)."""
     import types
     import typing
 
     origin, args = typing.get_origin(ann), typing.get_args(ann)
     if origin is Annotated:
-        base, bounds = _type_name(args[0]), []
-        for meta in args[1:]:
-            for attr, sym in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
-                for m in getattr(meta, "metadata", [meta]):
-                    if getattr(m, attr, None) is not None:
-                        v = getattr(m, attr)
-                        bounds.append(f"{sym} {'2**63' if v == SEED_LIMIT else v}")
+        base, bounds = _type_name(args[0]), _bounds(args[1:])
         return " ".join([base, *bounds]) if bounds else base
     if origin in (typing.Union, types.UnionType):
         names = [_type_name(a) for a in args if a is not type(None)]
