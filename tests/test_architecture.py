@@ -111,18 +111,16 @@ def _graph() -> dict[str, set[str]]:
     return graph
 
 
-def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:  # noqa: C901 - predates the complexity rules; to split (issue 24)
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     """Return the strongly connected components with more than one module (Tarjan)."""
     index: dict[str, int] = {}
     low: dict[str, int] = {}
     stack: list[str] = []
     on_stack: set[str] = set()
     components = []
-    counter = [0]
 
     def visit(v: str) -> None:
-        index[v] = low[v] = counter[0]
-        counter[0] += 1
+        index[v] = low[v] = len(index)
         stack.append(v)
         on_stack.add(v)
         for w in sorted(graph[v]):
@@ -132,13 +130,7 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:  # noqa: C901 - pred
             elif w in on_stack:
                 low[v] = min(low[v], index[w])
         if low[v] == index[v]:
-            comp = []
-            while True:
-                w = stack.pop()
-                on_stack.discard(w)
-                comp.append(w)
-                if w == v:
-                    break
+            comp = _pop_component(stack, on_stack, v)
             if len(comp) > 1:
                 components.append(sorted(comp))
 
@@ -147,6 +139,17 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:  # noqa: C901 - pred
         if v not in index:
             visit(v)
     return components
+
+
+def _pop_component(stack: list[str], on_stack: set[str], root: str) -> list[str]:
+    """Pop Tarjan's stack down to ``root``: the modules of one strongly connected component."""
+    comp = []
+    while True:
+        w = stack.pop()
+        on_stack.discard(w)
+        comp.append(w)
+        if w == root:
+            return comp
 
 
 def test_the_graph_sees_the_imports_it_must_see():
@@ -268,17 +271,27 @@ def test_a_cycle_would_be_found():
     assert _cycles(graph) == [["a", "b", "c"]]
 
 
-def _private_uses(module: str) -> list[str]:  # noqa: C901 - predates the complexity rules; to split (issue 24)
+def _private_uses(module: str) -> list[str]:
     """``from project.module import _name`` and ``project_module._name`` in one module."""
+    return _private_imports(module) + _private_attributes(module)
+
+
+def _private_imports(module: str) -> list[str]:
+    """``from project.module import _name`` (a private name, not a private module)."""
     path = MODULES[module]
-    tree = ast.parse(path.read_text(), str(path))
     bad = []
-    aliases: dict[str, str] = {}
     for base, names, line in _imports(module):
         for n in names:
-            if n.startswith("_") and not n.startswith("__") and _targets(base, [n]) != []:
-                if f"{base}.{n}" not in MODULES and base in MODULES and base != module:
+            private = n.startswith("_") and not n.startswith("__")
+            if private and _targets(base, [n]) != [] and f"{base}.{n}" not in MODULES:
+                if base in MODULES and base != module:
                     bad.append(f"{path.relative_to(ROOT)}:{line}: imports {base}.{n}")
+    return bad
+
+
+def _module_aliases(tree: ast.AST) -> dict[str, str]:
+    """Return the local names bound to project modules by the import statements of ``tree``."""
+    aliases: dict[str, str] = {}
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for a in node.names:
@@ -288,7 +301,17 @@ def _private_uses(module: str) -> list[str]:  # noqa: C901 - predates the comple
             for a in node.names:
                 if f"{node.module}.{a.name}" in MODULES:
                     aliases[a.asname or a.name] = f"{node.module}.{a.name}"
-    for node in ast.walk(tree):
+    return aliases
+
+
+def _private_attributes(module: str) -> list[str]:
+    """``project_module._name`` read through a module alias of another project module."""
+    path = MODULES[module]
+    tree = ast.parse(path.read_text(), str(path))
+    aliases = _module_aliases(tree)
+    return [
+        f"{path.relative_to(ROOT)}:{node.lineno}: uses {aliases[node.value.id]}.{node.attr}"
+        for node in ast.walk(tree)
         if (
             isinstance(node, ast.Attribute)
             and isinstance(node.value, ast.Name)
@@ -296,11 +319,8 @@ def _private_uses(module: str) -> list[str]:  # noqa: C901 - predates the comple
             and node.attr.startswith("_")
             and not node.attr.startswith("__")
             and aliases[node.value.id] != module
-        ):
-            bad.append(
-                f"{path.relative_to(ROOT)}:{node.lineno}: uses {aliases[node.value.id]}.{node.attr}"
-            )
-    return bad
+        )
+    ]
 
 
 def test_no_private_name_is_imported_across_modules():
@@ -396,10 +416,8 @@ def test_no_module_but_the_plant_reads_a_plants_private_fields():
 # The functions over 80 lines that predate the rule (issue 24: 22 of them then); each is to be
 # split, and the list may only shrink.
 _LONG_OLD_FUNCTIONS = {
-    "trms_sim/cli/run.py:run",
     "trms_sim/cli/sweep.py:sweep",
     "trms_sim/cli/tune.py:tune",
-    "trms_sim/experiment.py:run_experiment",
     "trms_sim/figures/sweeps.py:report_plots",
     "trms_sim/sweep/expand.py:load_sweep",
     "trms_sim/tune/search.py:run_tune",
