@@ -437,6 +437,12 @@ def raised(doc: dict[str, Any]) -> list[dict[str, Any]]:
             )
         )
         rows.append(_row("`trms --version` wall, median", 0.1, w["trms --version"], "s", "max"))
+    rows.append(_sweep_overhead_row(doc))
+    return rows
+
+
+def _sweep_overhead_row(doc: dict[str, Any]) -> dict[str, Any]:
+    """Return the raised target of the sweeps' overhead on 2 local workers."""
     ov = _get(doc, "sweeps", "overhead_2_workers")
     bound = (
         "from `python -m benchmarks.bench_sweep` (benchmarks/results/bench_sweep.json, "
@@ -452,16 +458,13 @@ def raised(doc: dict[str, Any]) -> list[dict[str, Any]]:
             f"(the fastest gives {fastest:.2f}): the client, the scheduler and both workers "
             "share this machine's 2 cores"
         )
-    rows.append(
-        _row(
-            "sweep overhead: wall × workers / the runs' own CPU time, 2 workers",
-            1.2,
-            ov,
-            "×",
-            "max",
-            bound
-            if ov is not None
-            else "not in benchmarks/results/bench_sweep.json: run python -m benchmarks.bench_sweep",
-        )
+    return _row(
+        "sweep overhead: wall × workers / the runs' own CPU time, 2 workers",
+        1.2,
+        ov,
+        "×",
+        "max",
+        bound
+        if ov is not None
+        else "not in benchmarks/results/bench_sweep.json: run python -m benchmarks.bench_sweep",
     )
-    return rows
