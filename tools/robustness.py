@@ -23,6 +23,7 @@ import argparse
 import shutil
 import tomllib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -71,20 +72,13 @@ def figure_name(key: str) -> str:
     return f"vs_{safe_name(key)}.png"
 
 
-def summarise(sweep_dir: Path, study: Path) -> tuple[str, str]:
-    """Return the Markdown of a study's results block and its most influential varied key."""
-    from trms_sim.sweep import read_results
+def _rmse(cols: dict[str, Any], axis: str) -> np.ndarray:
+    return np.asarray(cols[f"rmse.{axis}"], dtype=float)
 
-    cols, meta = read_results(sweep_dir)
-    ctrl = np.asarray(cols["controller"])
-    labels = list(dict.fromkeys(ctrl.tolist()))  # the study's controllers, in table order
-    status = np.asarray(cols["status"])
-    point = np.asarray(cols["point"])
-    keys = list(meta["keys"])
 
-    def rmse(a: str) -> np.ndarray:
-        return np.asarray(cols[f"rmse.{a}"], dtype=float)
-
+def _outcome_table(cols: dict[str, Any], labels: list[str]) -> str:
+    """Return the table of each controller's runs, outcomes and RMSE quantiles."""
+    ctrl, status = np.asarray(cols["controller"]), np.asarray(cols["status"])
     rows = []
     for c in labels:
         sel = ctrl == c
@@ -97,14 +91,18 @@ def summarise(sweep_dir: Path, study: Path) -> tuple[str, str]:
             str(int((sel & (status == "failed")).sum())),
         ]
         for a in AXES:
-            v = rmse(a)[ok]
+            v = _rmse(cols, a)[ok]
             row += [_g(np.median(v)), _g(np.percentile(v, 90)), _g(v.max())]
         rows.append(row)
     head = ["controller", "runs", "ok", "diverged", "failed"]
     for a in AXES:
         head += [f"RMSE {a} median [rad]", f"RMSE {a} p90 [rad]", f"RMSE {a} worst [rad]"]
-    table1 = markdown_table(head, rows)
+    return markdown_table(head, rows)
 
+
+def _paired_table(cols: dict[str, Any], labels: list[str]) -> str:
+    """Return the table of each controller against the IMPC, paired by point."""
+    ctrl, status, point = (np.asarray(cols[k]) for k in ("controller", "status", "point"))
     # Paired by point: every controller of a point faces the same plant, gusts and seed.
     by = {c: {int(p): i for i, p in enumerate(point) if ctrl[i] == c and status[i] == "ok"}
           for c in labels}  # fmt: skip
@@ -130,7 +128,7 @@ def summarise(sweep_dir: Path, study: Path) -> tuple[str, str]:
                         f"{_g(ratio.min())}–{_g(ratio.max())}",
                     ]
                 )
-    table2 = markdown_table(
+    return markdown_table(
         [
             "controller",
             "metric",
@@ -142,11 +140,17 @@ def summarise(sweep_dir: Path, study: Path) -> tuple[str, str]:
         prow,
     )
 
+
+def _correlation_table(
+    cols: dict[str, Any], labels: list[str], keys: list[str]
+) -> tuple[str, dict[str, float]]:
+    """Return the table of Spearman's ρ of each RMSE with each varied key; each key's mean |ρ|."""
+    ctrl, status = np.asarray(cols["controller"]), np.asarray(cols["status"])
     srows, strength = [], {}
     for k in keys:
         x = np.asarray(cols[k], dtype=float)
         rho = [
-            _spearman(x[ok], rmse(a)[ok])
+            _spearman(x[ok], _rmse(cols, a)[ok])
             for c in labels
             for ok in [(ctrl == c) & (status == "ok")]
             for a in AXES
@@ -155,7 +159,21 @@ def summarise(sweep_dir: Path, study: Path) -> tuple[str, str]:
         finite = [abs(r) for r in rho if np.isfinite(r)]
         strength[k] = float(np.mean(finite)) if finite else -1.0
     shead = ["varied key"] + [f"{NAMES.get(c, c)} ρ(RMSE {a})" for c in labels for a in AXES]
-    table3 = markdown_table(shead, srows)
+    return markdown_table(shead, srows), strength
+
+
+def summarise(sweep_dir: Path, study: Path) -> tuple[str, str]:
+    """Return the Markdown of a study's results block and its most influential varied key."""
+    from trms_sim.sweep import read_results
+
+    cols, meta = read_results(sweep_dir)
+    ctrl = np.asarray(cols["controller"])
+    labels = list(dict.fromkeys(ctrl.tolist()))  # the study's controllers, in table order
+    point = np.asarray(cols["point"])
+    keys = list(meta["keys"])
+    table1 = _outcome_table(cols, labels)
+    table2 = _paired_table(cols, labels)
+    table3, strength = _correlation_table(cols, labels, keys)
     # The key the RMSE follows most closely (largest mean |ρ|) gets its scatter plot shown.
     top = max(keys, key=lambda k: strength[k])
     spec = tomllib.loads(study.read_text())["sweep"]
