@@ -111,18 +111,16 @@ def _graph() -> dict[str, set[str]]:
     return graph
 
 
-def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:  # noqa: C901 - predates the complexity rules; to split (issue 24)
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     """Return the strongly connected components with more than one module (Tarjan)."""
     index: dict[str, int] = {}
     low: dict[str, int] = {}
     stack: list[str] = []
     on_stack: set[str] = set()
     components = []
-    counter = [0]
 
     def visit(v: str) -> None:
-        index[v] = low[v] = counter[0]
-        counter[0] += 1
+        index[v] = low[v] = len(index)
         stack.append(v)
         on_stack.add(v)
         for w in sorted(graph[v]):
@@ -132,13 +130,7 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:  # noqa: C901 - pred
             elif w in on_stack:
                 low[v] = min(low[v], index[w])
         if low[v] == index[v]:
-            comp = []
-            while True:
-                w = stack.pop()
-                on_stack.discard(w)
-                comp.append(w)
-                if w == v:
-                    break
+            comp = _pop_component(stack, on_stack, v)
             if len(comp) > 1:
                 components.append(sorted(comp))
 
@@ -147,6 +139,17 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:  # noqa: C901 - pred
         if v not in index:
             visit(v)
     return components
+
+
+def _pop_component(stack: list[str], on_stack: set[str], root: str) -> list[str]:
+    """Pop Tarjan's stack down to ``root``: the modules of one strongly connected component."""
+    comp = []
+    while True:
+        w = stack.pop()
+        on_stack.discard(w)
+        comp.append(w)
+        if w == root:
+            return comp
 
 
 def test_the_graph_sees_the_imports_it_must_see():
@@ -196,23 +199,99 @@ def test_there_is_no_import_cycle_between_modules():
     assert not cycles, "import cycles: " + "; ".join(" <-> ".join(c) for c in cycles)
 
 
+# The plant's concerns, lowest first (issue 24): a module may import modules of its own layer
+# or of a lower one, never of a higher one. The settings and identified parameters at the
+# bottom; the MJCF names and the measurement, mismatch and rig model set-up on them; the rig's
+# per-step physics; the linearisation; the plant that assembles them.
+PLANT_LAYERS = (
+    ("trms_sim.symbols", "trms_sim.errors", "trms_sim.params", "trms_sim.rig_parameters"),
+    ("trms_sim.mjcf", "trms_sim.rig_config"),
+    ("trms_sim.sensors", "trms_sim.mismatch", "trms_sim.rig_model"),
+    ("trms_sim.rig",),
+    ("trms_sim.linearization",),
+    ("trms_sim.plant",),
+)
+
+
+def _layering_violations(
+    graph: dict[str, set[str]], layers: tuple[tuple[str, ...], ...]
+) -> list[str]:
+    level = {m: i for i, layer in enumerate(layers) for m in layer}
+    return sorted(
+        f"{m} (layer {level[m]}) imports {t} (layer {level[t]})"
+        for m in level
+        for t in graph.get(m, ())
+        if t in level and level[t] > level[m]
+    )
+
+
+def test_the_plants_modules_import_downwards_only():
+    graph = _graph()
+    missing = [m for layer in PLANT_LAYERS for m in layer if m not in MODULES]
+    assert not missing, f"PLANT_LAYERS names modules that do not exist: {missing}"
+    bad = _layering_violations(graph, PLANT_LAYERS)
+    assert not bad, "\n".join(bad)
+
+
+def test_a_layering_violation_would_be_found():
+    graph = {"low": {"high"}, "high": {"low"}, "other": {"high"}}
+    assert _layering_violations(graph, (("low",), ("high",))) == [
+        "low (layer 0) imports high (layer 1)"
+    ]
+
+
+def _reaches(graph: dict[str, set[str]], start: str) -> set[str]:
+    seen, todo = set(), [start]
+    while todo:
+        m = todo.pop()
+        if m not in seen:
+            seen.add(m)
+            todo += graph.get(m, set())
+    return seen
+
+
+@pytest.mark.parametrize("module", ["trms_sim.rig_config", "trms_sim.rig_parameters"])
+def test_the_rigs_settings_and_parameters_load_no_physics(module):
+    # The experiment schema validates [plant.rig] without MuJoCo: the settings module and all it
+    # imports of the project import neither mujoco nor the rig's physics.
+    reached = _reaches(_graph(), module)
+    assert "trms_sim.rig" not in reached and "trms_sim.plant" not in reached, sorted(reached)
+    heavy = [
+        f"{m}: {base}"
+        for m in sorted(reached)
+        for base, _, _ in _imports(m)
+        if base.partition(".")[0] == "mujoco"
+    ]
+    assert not heavy, heavy
+
+
 def test_a_cycle_would_be_found():
     # The cycle finder itself, on a graph with a known cycle and a known tail.
     graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
     assert _cycles(graph) == [["a", "b", "c"]]
 
 
-def _private_uses(module: str) -> list[str]:  # noqa: C901 - predates the complexity rules; to split (issue 24)
+def _private_uses(module: str) -> list[str]:
     """``from project.module import _name`` and ``project_module._name`` in one module."""
+    return _private_imports(module) + _private_attributes(module)
+
+
+def _private_imports(module: str) -> list[str]:
+    """``from project.module import _name`` (a private name, not a private module)."""
     path = MODULES[module]
-    tree = ast.parse(path.read_text(), str(path))
     bad = []
-    aliases: dict[str, str] = {}
     for base, names, line in _imports(module):
         for n in names:
-            if n.startswith("_") and not n.startswith("__") and _targets(base, [n]) != []:
-                if f"{base}.{n}" not in MODULES and base in MODULES and base != module:
+            private = n.startswith("_") and not n.startswith("__")
+            if private and _targets(base, [n]) != [] and f"{base}.{n}" not in MODULES:
+                if base in MODULES and base != module:
                     bad.append(f"{path.relative_to(ROOT)}:{line}: imports {base}.{n}")
+    return bad
+
+
+def _module_aliases(tree: ast.AST) -> dict[str, str]:
+    """Return the local names bound to project modules by the import statements of ``tree``."""
+    aliases: dict[str, str] = {}
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for a in node.names:
@@ -222,7 +301,17 @@ def _private_uses(module: str) -> list[str]:  # noqa: C901 - predates the comple
             for a in node.names:
                 if f"{node.module}.{a.name}" in MODULES:
                     aliases[a.asname or a.name] = f"{node.module}.{a.name}"
-    for node in ast.walk(tree):
+    return aliases
+
+
+def _private_attributes(module: str) -> list[str]:
+    """``project_module._name`` read through a module alias of another project module."""
+    path = MODULES[module]
+    tree = ast.parse(path.read_text(), str(path))
+    aliases = _module_aliases(tree)
+    return [
+        f"{path.relative_to(ROOT)}:{node.lineno}: uses {aliases[node.value.id]}.{node.attr}"
+        for node in ast.walk(tree)
         if (
             isinstance(node, ast.Attribute)
             and isinstance(node.value, ast.Name)
@@ -230,11 +319,8 @@ def _private_uses(module: str) -> list[str]:  # noqa: C901 - predates the comple
             and node.attr.startswith("_")
             and not node.attr.startswith("__")
             and aliases[node.value.id] != module
-        ):
-            bad.append(
-                f"{path.relative_to(ROOT)}:{node.lineno}: uses {aliases[node.value.id]}.{node.attr}"
-            )
-    return bad
+        )
+    ]
 
 
 def test_no_private_name_is_imported_across_modules():
@@ -330,13 +416,9 @@ def test_no_module_but_the_plant_reads_a_plants_private_fields():
 # The functions over 80 lines that predate the rule (issue 24: 22 of them then); each is to be
 # split, and the list may only shrink.
 _LONG_OLD_FUNCTIONS = {
-    "trms_sim/cli/run.py:run",
     "trms_sim/cli/sweep.py:sweep",
     "trms_sim/cli/tune.py:tune",
-    "trms_sim/experiment.py:run_experiment",
     "trms_sim/figures/sweeps.py:report_plots",
-    "trms_sim/plant.py:__init__",
-    "trms_sim/rig.py:__init__",
     "trms_sim/sweep/expand.py:load_sweep",
     "trms_sim/tune/search.py:run_tune",
     "trms_sim/tune/spec.py:load_tune",
