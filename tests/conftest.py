@@ -8,6 +8,31 @@ import pytest
 # Offscreen rendering, if a test renders, must not need a display.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+BLAS_THREADS = "1"
+"""The BLAS pool size of the suite's processes (every pytest worker and every process a test
+starts, through the environment; a caller's own OPENBLAS_NUM_THREADS wins).
+
+OpenBLAS's helper threads spin while they wait for work. Beside other runnable processes
+(the suite's other workers, a loaded machine) that spinning takes the cores from the work:
+tests/test_impc.py alone at a load of 17 on 2 cores cost 9.5 s of CPU and 57 s with the
+default pool of 2 threads, 3.5 s and 24 s with one. Nothing the tests check depends on the
+pool size: every run (``run_controller``) already limits it to one thread, as a Dask worker
+has, and the test that compares the two (tests/test_sweep.py) gives its in-process side a
+pool of two threads again. ``benchmarks.run`` measures the default pool in its own process
+(tests/test_benchmarks.py starts it without this variable)."""
+os.environ.setdefault("OPENBLAS_NUM_THREADS", BLAS_THREADS)
+
+
+def _limit_loaded_blas() -> None:
+    """Limit the BLAS pools already loaded here (a plugin may have imported numpy before this
+    file, and OpenBLAS reads OPENBLAS_NUM_THREADS only when it is loaded)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=int(os.environ["OPENBLAS_NUM_THREADS"]), user_api="blas")
+
+
+_limit_loaded_blas()
+
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(

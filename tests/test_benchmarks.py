@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -57,6 +58,9 @@ def quick(tmp_path_factory):
     proc = subprocess.run(
         [sys.executable, "-m", "benchmarks.run", "--quick", "--out", str(out), "--docs", str(docs)],
         cwd=ROOT,
+        # The default BLAS pool, as `make bench` has it: its blas section measures that pool
+        # (tests/conftest.py gives the suite's processes one thread).
+        env={k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"},
         capture_output=True,
         text=True,
         timeout=3 * HANG_S,  # the quick benchmarks at a load of 16: only a hang takes longer

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from threadpoolctl import threadpool_limits
 from typer.testing import CliRunner
 
 from tests.support.waiting import HANG_S
@@ -249,7 +250,11 @@ def test_a_sweep_on_two_workers_gives_the_metrics_of_the_same_runs_in_process(tm
     for run in sw.runs:
         rec = json.loads((result.out_dir / "runs" / f"{run.run_id}.json").read_text())
         assert rec["pid"] != os.getpid()  # it ran on a worker
-        local = run_one(spec_dict(run, sw.name, record=False))  # the task a worker got
+        # The task a worker got, here in a process whose BLAS pool has two threads, as a
+        # user's has by default (the suite's own have one: tests/conftest.py): run_one must
+        # limit it to the worker's one thread itself.
+        with threadpool_limits(limits=2, user_api="blas"):
+            local = run_one(spec_dict(run, sw.name, record=False))
         assert local["status"] == rec["status"] == "ok"
         # Identical to the last bit (through the records' strict JSON, which writes an
         # undefined metric, NaN, as null), wall-clock fields aside.
