@@ -59,11 +59,21 @@ def _one_error_line(res: subprocess.CompletedProcess) -> str:
     return err
 
 
-def _full_run_sizes(tmp_path: Path, cmd: list[str]) -> dict[str, int]:
-    """Run ``cmd`` (a ``trms run`` into ``tmp_path/"free"``) unlimited; return its files' sizes."""
-    free = tmp_path / "free"
+FULL_DISK_RUN = [TRMS, "run", str(STEP), "--set", "run.duration_s=3.0", "-q"]
+"""The run the full-disk tests write: both controllers, recorded."""
+
+
+@pytest.fixture(scope="module")
+def full_run_sizes(tmp_path_factory) -> dict[str, int]:
+    """The sizes of the files :data:`FULL_DISK_RUN` writes without a limit (one run serves
+    every full-disk case: the runs are deterministic and the sizes depend only on the run)."""
+    free = tmp_path_factory.mktemp("free")
     res = subprocess.run(
-        [*cmd, "--out", str(free)], capture_output=True, text=True, timeout=TIMEOUT_S, cwd=ROOT
+        [*FULL_DISK_RUN, "--out", str(free)],
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT_S,
+        cwd=ROOT,
     )
     assert res.returncode == 0, res.stderr
     return {p.name: p.stat().st_size for p in free.rglob("*") if p.is_file()}
@@ -78,12 +88,13 @@ def _full_run_sizes(tmp_path: Path, cmd: list[str]) -> dict[str, int]:
     # another moment.
     ["impc.rrd", "dob_mpc.rrd"],
 )
-def test_a_full_disk_ends_trms_run_at_once_with_the_path_and_the_os_error(tmp_path, victim):
+def test_a_full_disk_ends_trms_run_at_once_with_the_path_and_the_os_error(
+    tmp_path, victim, full_run_sizes
+):
     require("mount_namespace")
     mount = tmp_path / "full"
     mount.mkdir()
-    cmd = [TRMS, "run", str(STEP), "--set", "run.duration_s=3.0", "-q"]
-    sizes = _full_run_sizes(tmp_path, cmd)
+    cmd, sizes = FULL_DISK_RUN, full_run_sizes
     first_controller = sum(n for name, n in sizes.items() if name.startswith("impc."))
     before = {"impc.rrd": 0, "dob_mpc.rrd": first_controller}[victim]
     size_kib = (before + sizes[victim] // 2) // 1024
