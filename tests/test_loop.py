@@ -211,8 +211,8 @@ class _Keeper:
 
 
 def _interrupted_run(at_event: int | None):
-    """Run 0.3 s in 50-step chunks; raise KeyboardInterrupt at the loop's ``at_event``-th
-    line event (None: no interrupt).
+    """Run 0.15 s in 25-step chunks (six chunks, as a run of any length is many); raise
+    KeyboardInterrupt at the loop's ``at_event``-th line event (None: no interrupt).
 
     Returns (keeper, exception, line events seen, the events that first reached the engine's
     stepping (``_advance``) and its clean-up (``_keep``)).
@@ -265,10 +265,10 @@ def _interrupted_run(at_event: int | None):
             plant,
             Recorded(plant.nominal, u_of_t),
             zero_refs,
-            0.3,
+            0.15,
             x0=[0.1, 0.2, 0.0, 0.0],
             recorder=keeper,
-            chunk_s=0.05,
+            chunk_s=0.025,
         )
     except BaseException as exc:  # noqa: BLE001 - the exception is the point
         caught = exc
@@ -285,13 +285,16 @@ def test_an_interrupt_anywhere_in_the_loop_keeps_a_prefix_of_the_uninterrupted_r
     full, exc, _, first, last = _interrupted_run(None)
     assert exc is None and full.finished == ("ok", None)
     ref = full.traj
-    assert ref is not None and ref.n == 300
+    assert ref is not None and ref.n == 150
     # Every 29th line event: a few hundred interrupt points over the whole run, in the chunk
-    # writes and at the chunk edges as well as in ordinary steps.
+    # writes and at the chunk edges as well as in ordinary steps (29 is prime to the events
+    # of a step, so the points fall on every line of it). Each point reruns the loop up to
+    # it under the tracer: the cost grows with the square of the run's length, which is why
+    # the run is short and cut in small chunks.
     # From the loop's `try` to its `finally`: before, nothing is computed or recorded;
     # after, the run is complete (an interrupt in the clean-up is not this test's case).
     points = range(first + 1, last, 29)
-    assert len(points) > 400
+    assert len(points) > 300
     for at in points:
         keeper, exc, *_ = _interrupted_run(at)
         assert isinstance(exc, KeyboardInterrupt), f"event {at}: {exc!r}"
