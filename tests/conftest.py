@@ -14,8 +14,9 @@ starts, through the environment; a caller's own OPENBLAS_NUM_THREADS wins).
 
 OpenBLAS's helper threads spin while they wait for work. Beside other runnable processes
 (the suite's other workers, a loaded machine) that spinning takes the cores from the work:
-tests/test_impc.py alone at a load of 17 on 2 cores cost 9.5 s of CPU and 57 s with the
-default pool of 2 threads, 3.5 s and 24 s with one. Nothing the tests check depends on the
+tests/test_impc.py, test_dob_mpc.py and test_lqi.py in one pytest, the two pools side by side
+at a load of 11 on 2 cores, cost 24.8 s of CPU and 86 s of wall time with the default pool of
+2 threads, 9.1 s and 60 s with one. Nothing the tests check depends on the
 pool size: every run (``run_controller``) already limits it to one thread, as a Dask worker
 has, and the test that compares the two (tests/test_sweep.py) gives its in-process side a
 pool of two threads again. ``benchmarks.run`` measures the default pool in its own process
