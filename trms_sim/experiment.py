@@ -50,6 +50,9 @@ __all__ = [
     "build_references",
     "build_controller",
     "run_controller",
+    "initial_state",
+    "divergence_limits",
+    "run_meta",
     "ExperimentResult",
     "run_experiment",
     "metrics_document",
@@ -152,6 +155,34 @@ def _make(exp: Experiment, cc: ControllerConfig, period_s: float, base_dir: Path
     return make(cc.type, nominal_model(TABLE1, Ts=period_s), cc.parameters, design=design)
 
 
+def initial_state(exp: Experiment) -> np.ndarray:
+    """Return the experiment's initial state (x1, x2, x3, x4) [rad, rad/s]."""
+    pc = exp.plant
+    return np.array([*pc.initial_angles_rad, *pc.initial_rates_rad_s])
+
+
+def divergence_limits(exp: Experiment) -> DivergenceLimits:
+    """Return the experiment's divergence limits (|x1|, |x2| [rad], |x3|, |x4| [rad/s])."""
+    run = exp.run
+    return DivergenceLimits(run.max_abs_x1_rad, run.max_abs_x2_rad, run.max_abs_rate_rad_s)
+
+
+def run_meta(exp: Experiment, cc: ControllerConfig, config_toml: str = "") -> dict[str, Any]:
+    """Return the provenance a run of controller ``cc`` stores in its trajectory's meta."""
+    run = exp.run
+    return {
+        "experiment": exp.name,
+        "description": exp.description,
+        "controller": cc.name,
+        "controller_type": cc.type,
+        "seed": run.seed,
+        "version": __version__,
+        "config_toml": config_toml,
+        "latency": run.latency,
+        "deterministic": run.latency != "measured",
+    }
+
+
 def run_controller(
     exp: Experiment,
     cc: ControllerConfig,
@@ -172,31 +203,18 @@ def run_controller(
         plant = build_plant(exp, base_dir)
         controller = build_controller(exp, cc, base_dir)
         run = exp.run
-        x0 = np.array([*exp.plant.initial_angles_rad, *exp.plant.initial_rates_rad_s])
-        meta = {
-            "experiment": exp.name,
-            "description": exp.description,
-            "controller": cc.name,
-            "controller_type": cc.type,
-            "seed": run.seed,
-            "version": __version__,
-            "config_toml": config_toml,
-            "latency": run.latency,
-            "deterministic": run.latency != "measured",
-        }
-        limits = DivergenceLimits(run.max_abs_x1_rad, run.max_abs_x2_rad, run.max_abs_rate_rad_s)
         return run_closed_loop(
             plant,
             controller,
             build_references(exp, base_dir),
             run.duration_s,
             control_period_steps=exp.control_period_steps,
-            x0=x0,
-            limits=limits,
+            x0=initial_state(exp),
+            limits=divergence_limits(exp),
             recorder=recorder,
             chunk_s=exp.recording.chunk_s,
             progress=progress,
-            meta=meta,
+            meta=run_meta(exp, cc, config_toml),
             latency=run.latency,
             prediction_rate_hz=exp.recording.prediction_rate_hz,
         )

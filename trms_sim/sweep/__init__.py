@@ -13,11 +13,13 @@ Dask is imported inside the functions that use it, so ``trms`` starts fast.
 
 Modules, in import order: :mod:`~trms_sim.sweep.spec` (the file's schema),
 :mod:`~trms_sim.sweep.expand` (values and runs), :mod:`~trms_sim.sweep.records` (one run: the
-task and its record file, shared with ``trms tune``), :mod:`~trms_sim.sweep.results` (the
+task and its record file, shared with ``trms tune``), :mod:`~trms_sim.sweep.batches` (runs
+grouped into lockstep batches, a batch as one task), :mod:`~trms_sim.sweep.results` (the
 table), :mod:`~trms_sim.sweep.execute` (Dask, the lock, resume). The figures of a sweep are in
 :mod:`trms_sim.figures.sweeps`.
 """
 
+from trms_sim.sweep.batches import DEFAULT_BATCH_SIZE, BatchPlan, batch_key, plan_batches, run_group
 from trms_sim.sweep.execute import (
     LOCK_NAME,
     SweepBusyError,
@@ -28,6 +30,7 @@ from trms_sim.sweep.execute import (
     quiet_local_shutdown,
     run_sweep,
     start_local_cluster,
+    worker_threads,
 )
 from trms_sim.sweep.expand import (
     RunSpec,
@@ -43,6 +46,7 @@ from trms_sim.sweep.records import (
     json_bytes,
     load_record,
     new_record,
+    record_outcome,
     run_one,
     save_record,
     spec_dict,
@@ -67,7 +71,9 @@ from trms_sim.sweep.spec import (
 
 __all__ = [
     "CONTROLLERS_KEY",
+    "DEFAULT_BATCH_SIZE",
     "FIXED_COLUMNS",
+    "BatchPlan",
     "LOCK_NAME",
     "STATUSES",
     "RunSpec",
@@ -79,6 +85,7 @@ __all__ = [
     "SweepSpec",
     "VarySpec",
     "arrow_column",
+    "batch_key",
     "cell_value",
     "collect_rows",
     "default_workers",
@@ -89,11 +96,14 @@ __all__ = [
     "load_sweep",
     "new_record",
     "parse_sweep",
+    "plan_batches",
     "plain_value",
     "quiet_dask_logs",
     "quiet_local_shutdown",
     "random_values",
     "read_results",
+    "record_outcome",
+    "run_group",
     "run_one",
     "run_sweep",
     "save_record",
@@ -101,5 +111,6 @@ __all__ = [
     "start_local_cluster",
     "toml_value",
     "write_atomic",
+    "worker_threads",
     "write_results",
 ]

@@ -13,12 +13,12 @@ from typing import Any
 
 from trms_sim import __version__
 from trms_sim.errors import OutputError, TrmsError
+from trms_sim.sweep.batches import DEFAULT_BATCH_SIZE, BatchPlan, plan_batches, run_group
 from trms_sim.sweep.expand import Sweep
 from trms_sim.sweep.records import (
     json_bytes,
     load_record,
     new_record,
-    run_one,
     save_record,
     spec_dict,
     write_atomic,
@@ -36,6 +36,8 @@ __all__ = [
     "quiet_dask_logs",
     "quiet_local_shutdown",
     "run_sweep",
+    "worker_threads",
+    "group_key",
 ]
 
 
@@ -122,6 +124,8 @@ class SweepResult:
     results_csv: Path
     wall_time_s: float
     failed: list[dict[str, Any]] = field(default_factory=list)
+    batching: str = ""
+    """One line on the lockstep batches the runs went in (:meth:`BatchPlan.summary`)."""
 
 
 class SweepBusyError(TrmsError):
@@ -181,6 +185,7 @@ def run_sweep(
     client: Any = None,
     record: bool = False,
     retry_failed: bool = False,
+    batch_size: int = DEFAULT_BATCH_SIZE,
     on_start: Callable[[int, int], None] | None = None,
     on_done: Callable[[dict[str, Any]], None] | None = None,
 ) -> SweepResult:
@@ -192,6 +197,8 @@ def run_sweep(
         client: a ``distributed.Client``; None runs in this process, one run after another.
         record: keep every run's ``.rrd`` and ``.npz`` beside its record.
         retry_failed: also re-run runs recorded as ``failed`` (not ``diverged``).
+        batch_size: the most runs per lockstep batch (:mod:`trms_sim.sweep.batches`); 1 runs
+            every run alone through the per-run engine. The records are the same either way.
         on_start: called once with (runs to execute, runs skipped).
         on_done: called with each run's record as it completes.
 
@@ -216,7 +223,9 @@ def run_sweep(
         raise OutputError(exc.filename or runs_dir, exc) from None
     lock = _lock(sweep_dir)
     try:
-        return _run_locked(sweep, sweep_dir, t0, client, record, retry_failed, on_start, on_done)
+        return _run_locked(
+            sweep, sweep_dir, t0, client, record, retry_failed, batch_size, on_start, on_done
+        )
     finally:
         lock.release()
         with contextlib.suppress(OSError):
@@ -230,6 +239,7 @@ def _run_locked(  # noqa: C901 - predates the complexity rules; to split (issue 
     client: Any,
     record: bool,
     retry_failed: bool,
+    batch_size: int,
     on_start: Callable[[int, int], None] | None,
     on_done: Callable[[dict[str, Any]], None] | None,
 ) -> SweepResult:
@@ -244,6 +254,7 @@ def _run_locked(  # noqa: C901 - predates the complexity rules; to split (issue 
             skipped += 1
         else:
             todo.append(spec_dict(run, sweep.name, record))
+    plan = plan_batches(todo, batch_size, worker_threads(client))
     if on_start is not None:
         on_start(len(todo), skipped)
 
@@ -260,10 +271,11 @@ def _run_locked(  # noqa: C901 - predates the complexity rules; to split (issue 
     try:
         with _sigterm_as_interrupt():
             if client is None:
-                for spec in todo:
-                    done(run_one(spec))
+                for group in plan.groups:
+                    for rec in run_group(group):
+                        done(rec)
             else:
-                _run_on_dask(client, todo, done)
+                _run_on_dask(client, plan, done)
     except KeyboardInterrupt:
         interrupted = True
     parquet, csv = write_results(sweep, sweep_dir)
@@ -281,6 +293,7 @@ def _run_locked(  # noqa: C901 - predates the complexity rules; to split (issue 
         results_csv=csv,
         wall_time_s=time.perf_counter() - t0,
         failed=failed,
+        batching=plan.summary(),
     )
 
 
@@ -303,14 +316,27 @@ def _sigterm_as_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGTERM, old)
 
 
-def _run_on_dask(client: Any, todo: list[dict[str, Any]], done: Callable[[dict], None]) -> None:
+def worker_threads(client: Any) -> int:
+    """Return the threads of ``client``'s workers (the tasks that run at once); 1 in-process."""
+    if client is None:
+        return 1
+    return max(1, sum(client.nthreads().values()))
+
+
+def group_key(group: list[Any]) -> str:
+    """Return the Dask key of a task: its run's, or its batch's first run and size."""
+    first = group[0]["run_id"]
+    return f"trms-run-{first}" if len(group) == 1 else f"trms-batch-{first}-{len(group)}"
+
+
+def _run_on_dask(client: Any, plan: BatchPlan, done: Callable[[dict], None]) -> None:
     from distributed import wait
 
     futures = {}
-    for spec in todo:
+    for group in plan.groups:
         # pure=False: a re-run must execute, never reuse a result the scheduler still holds.
-        fut = client.submit(run_one, spec, key=f"trms-run-{spec['run_id']}", pure=False)
-        futures[fut.key] = (fut, spec)
+        fut = client.submit(run_group, group, key=group_key(group), pure=False)
+        futures[fut.key] = (fut, group)
     pending = {f for f, _ in futures.values()}
     try:
         with _interrupt_flag() as stop:
@@ -325,15 +351,15 @@ def _run_on_dask(client: Any, todo: list[dict[str, Any]], done: Callable[[dict],
                 except TimeoutError:
                     continue
                 for fut in finished:
-                    spec = futures[fut.key][1]
+                    group = futures[fut.key][1]
                     try:
-                        rec = fut.result()
+                        recs = fut.result()
                     except Exception as exc:  # the worker died (e.g. KilledWorker): record
-                        rec = new_record(
-                            spec, status="failed", error=f"{type(exc).__name__}: {exc}"
-                        )
+                        why = f"{type(exc).__name__}: {exc}"
+                        recs = [new_record(spec, status="failed", error=why) for spec in group]
                     fut.release()
-                    done(rec)
+                    for rec in recs:
+                        done(rec)
     finally:
         client.cancel([f for f, _ in futures.values()])
 

@@ -28,6 +28,7 @@ __all__ = [
     "spec_dict",
     "new_record",
     "run_one",
+    "record_outcome",
     "write_atomic",
     "json_bytes",
     "save_record",
@@ -81,7 +82,7 @@ def run_one(spec: Mapping[str, Any]) -> dict[str, Any]:
         The run record: ids, seed, varied values, ``status`` (ok | diverged | failed),
         ``error`` (the divergence cause or the exception, else None), ``metrics`` (as in
         ``metrics.json``, or None), ``wall_time_s`` and ``cpu_time_s`` (of this process) [s],
-        ``host``, ``pid``, the config, and
+        ``host``, ``pid``, the config, ``batch_size`` (1: it ran alone), and
         with ``record`` the file contents under ``files`` (``rrd``/``npz`` bytes).
     """
     t0, c0 = time.perf_counter(), time.process_time()
@@ -91,9 +92,6 @@ def run_one(spec: Mapping[str, Any]) -> dict[str, Any]:
         # Imported here: the task runs on workers, and the client need not load the plant.
         from trms_sim.config import parse_experiment
         from trms_sim.experiment import run_controller
-        from trms_sim.metrics import metrics
-        from trms_sim.model import nominal_model
-        from trms_sim.params import TABLE1
 
         exp = parse_experiment(tomllib.loads(spec["config_toml"]), f"run {spec['run_id']}")
         cc = exp.controllers[0]
@@ -115,11 +113,7 @@ def run_one(spec: Mapping[str, Any]) -> dict[str, Any]:
             recorder=recorder,
             config_toml=spec["config_toml"],
         )
-        lim = nominal_model(TABLE1)
-        rec.update(status=traj.status, error=traj.failure)
-        if traj.meta.get("traceback"):  # the controller raised: its traceback, as below
-            rec["traceback"] = traj.meta["traceback"]
-        rec["metrics"] = metrics(traj, lim.u_min, lim.u_max)
+        record_outcome(rec, traj)
         if tmp is not None:
             traj.save(tmp / "run.npz")
             rec["files"] = {s: (tmp / f"run.{s}").read_bytes() for s in ("rrd", "npz")}
@@ -133,7 +127,25 @@ def run_one(spec: Mapping[str, Any]) -> dict[str, Any]:
             tmp.rmdir()
     rec["wall_time_s"] = time.perf_counter() - t0
     rec["cpu_time_s"] = time.process_time() - c0  # below wall time when the core is shared
+    rec["batch_size"] = 1
     return rec
+
+
+def record_outcome(rec: dict[str, Any], traj: Any) -> None:
+    """Put a finished run's status, error, traceback and metrics into its record ``rec``.
+
+    ``traj`` is the run's :class:`~trms_sim.trajectory.Trajectory`, from the per-run engine
+    or a lockstep batch (:mod:`trms_sim.sweep.batches`): both make the record the same way.
+    """
+    from trms_sim.metrics import metrics
+    from trms_sim.model import nominal_model
+    from trms_sim.params import TABLE1
+
+    lim = nominal_model(TABLE1)
+    rec.update(status=traj.status, error=traj.failure)
+    if traj.meta.get("traceback"):  # the controller raised: its traceback, as below
+        rec["traceback"] = traj.meta["traceback"]
+    rec["metrics"] = metrics(traj, lim.u_min, lim.u_max)
 
 
 # ---------------------------------------------------------------------------- files
