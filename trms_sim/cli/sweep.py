@@ -56,6 +56,16 @@ def sweep(  # noqa: C901 - predates the complexity rules; to split (issue 24)
     retry_failed: Annotated[
         bool, typer.Option("--retry-failed", help="Re-run runs recorded as failed.")
     ] = False,
+    batch_size: Annotated[
+        int | None,
+        typer.Option(
+            "--batch-size",
+            min=1,
+            help="Most runs per lockstep batch (runs of one model, controller, period and "
+            "duration advance together; the results are those of the runs alone). 1 runs "
+            "each run alone. Default: 50.",
+        ),
+    ] = None,
     quiet: QuietOption = False,
     json_: JsonOption = False,
 ) -> None:
@@ -70,6 +80,7 @@ def sweep(  # noqa: C901 - predates the complexity rules; to split (issue 24)
     from trms_sim.config import ConfigError
     from trms_sim.errors import EXIT_INTERRUPTED
     from trms_sim.sweep import (
+        DEFAULT_BATCH_SIZE,
         SweepBusyError,
         SweepInterruptedError,
         load_sweep,
@@ -103,6 +114,7 @@ def sweep(  # noqa: C901 - predates the complexity rules; to split (issue 24)
                         client=client,
                         record=record,
                         retry_failed=retry_failed,
+                        batch_size=DEFAULT_BATCH_SIZE if batch_size is None else batch_size,
                         on_start=bar.start,
                         on_done=bar.done,
                     )
@@ -138,6 +150,7 @@ def sweep(  # noqa: C901 - predates the complexity rules; to split (issue 24)
                 "skipped": result.n_skipped,
                 "status_counts": result.status_counts,
                 "wall_time_s": result.wall_time_s,
+                "batching": result.batching,
                 "failed": [
                     {k: rec.get(k) for k in ("run_id", "experiment", "controller", "error")}
                     for rec in result.failed
@@ -155,6 +168,8 @@ def sweep(  # noqa: C901 - predates the complexity rules; to split (issue 24)
             highlight=False,
             soft_wrap=True,
         )
+        if result.n_executed:
+            console.print(result.batching, highlight=False, soft_wrap=True, markup=False)
         console.print(
             f"wrote {result.results_parquet} and {result.results_csv}",
             highlight=False,

@@ -43,6 +43,25 @@ def tune(  # noqa: C901, PLR0915 - predates the complexity rules; to split (issu
         bool, typer.Option("--resume", help="Continue the tune already in <out>/<name>/.")
     ] = False,
     set_: SetOption = [],  # noqa: B006 - typer reads the default; it is never mutated
+    ask: Annotated[
+        int | None,
+        typer.Option(
+            "--ask",
+            min=1,
+            help="Trials asked at once (optuna's batch ask), their runs executed together. "
+            "Default: the workers' threads. The trials a seed gives depend on it.",
+        ),
+    ] = None,
+    batch_size: Annotated[
+        int | None,
+        typer.Option(
+            "--batch-size",
+            min=1,
+            help="Most runs of the trials asked at once per lockstep batch (runs of one "
+            "experiment advance together; the results are those of the runs alone). 1 runs "
+            "each run alone. Default: 50.",
+        ),
+    ] = None,
     quiet: QuietOption = False,
     json_: JsonOption = False,
 ) -> None:
@@ -54,7 +73,7 @@ def tune(  # noqa: C901, PLR0915 - predates the complexity rules; to split (issu
     # Imported here: optuna, dask and the config models cost seconds to import, and
     # `trms --version` imports this module.
     from trms_sim.config import ConfigError
-    from trms_sim.sweep import default_workers
+    from trms_sim.sweep import DEFAULT_BATCH_SIZE, default_workers
     from trms_sim.tune.search import require_optuna, run_tune
     from trms_sim.tune.spec import load_tune
 
@@ -79,6 +98,8 @@ def tune(  # noqa: C901, PLR0915 - predates the complexity rules; to split (issu
             batch = max(1, sum(client.nthreads().values()))
         else:
             batch = max(1, default_workers() if workers is None else workers)
+        if ask is not None:
+            batch = ask
         if not quiet:
             s = tn.config.search
             console.print(
@@ -113,6 +134,7 @@ def tune(  # noqa: C901, PLR0915 - predates the complexity rules; to split (issu
             with bar:
                 result = run_tune(
                     tn, out, trials=trials, seed=seed, client=client, batch_size=batch,
+                    run_batch_size=DEFAULT_BATCH_SIZE if batch_size is None else batch_size,
                     resume=resume, on_start=bar.start, on_trial=told,
                 )  # fmt: skip
         except ConfigError as exc:

@@ -19,7 +19,14 @@ table), :mod:`~trms_sim.sweep.execute` (Dask, the lock, resume). The figures of 
 :mod:`trms_sim.figures.sweeps`.
 """
 
-from trms_sim.sweep.batches import DEFAULT_BATCH_SIZE, BatchPlan, batch_key, plan_batches, run_group
+from trms_sim.sweep.batches import (
+    DEFAULT_BATCH_SIZE,
+    BatchPlan,
+    batch_key,
+    batch_trajectories,
+    plan_batches,
+    run_group,
+)
 from trms_sim.sweep.execute import (
     LOCK_NAME,
     SweepBusyError,
@@ -86,6 +93,7 @@ __all__ = [
     "VarySpec",
     "arrow_column",
     "batch_key",
+    "batch_trajectories",
     "cell_value",
     "collect_rows",
     "default_workers",

@@ -43,7 +43,14 @@ from typing import Any
 
 from trms_sim.sweep.records import new_record, record_outcome, run_one
 
-__all__ = ["DEFAULT_BATCH_SIZE", "BatchPlan", "batch_key", "plan_batches", "run_group"]
+__all__ = [
+    "DEFAULT_BATCH_SIZE",
+    "BatchPlan",
+    "batch_key",
+    "batch_trajectories",
+    "plan_batches",
+    "run_group",
+]
 
 DEFAULT_BATCH_SIZE = 50
 """Runs per lockstep batch by default. A 10 s batch of 50 DOB-MPC runs holds ~0.35 GB of
@@ -190,7 +197,7 @@ def plan_batches(specs: Sequence[Spec], batch_size: int, workers: int = 1) -> Ba
         if len(members) == 1:
             alone["no other run shares its model, controller, period and duration"] += 1
         chunks[key] = _split(members, -(-len(members) // batch_size))
-    _spread(chunks, workers)
+    _spread(chunks, workers - sum(key is None for _, key, _ in order))
     groups: list[list[Spec]] = []
     for _, key, spec in order:
         groups.extend([[spec]] if key is None else chunks[key])
@@ -198,8 +205,8 @@ def plan_batches(specs: Sequence[Spec], batch_size: int, workers: int = 1) -> Ba
 
 
 def _spread(chunks: dict[Hashable, list[list[Spec]]], workers: int) -> None:
-    """Split the largest batches until there are ``workers`` tasks, or no batch to split."""
-    while sum(len(c) for c in chunks.values()) < workers:
+    """Split the largest batches until there are ``workers`` batches, or none to split."""
+    while chunks and sum(len(c) for c in chunks.values()) < workers:
         key, size = max(
             ((k, max(len(g) for g in c)) for k, c in chunks.items()), key=lambda kv: kv[1]
         )
@@ -299,34 +306,53 @@ def _lockstep(members: list[_Member]) -> list[Any] | None:
     return res.trajectories
 
 
-def run_group(specs: Sequence[Spec]) -> list[dict[str, Any]]:
-    """Run a task of :func:`plan_batches` (the Dask task); return a record per run, in order.
+def batch_trajectories(specs: Sequence[Spec]) -> list[Any | None]:
+    """Run the runs as one lockstep batch; return each run's trajectory (None: run it alone).
 
-    One spec runs alone (:func:`~trms_sim.sweep.records.run_one`); several run as one
-    lockstep batch. Never raises: a run that fails is a failed record, as per run.
+    None where its plant or references could not be made; every one None when the batch
+    could not run (a controller could not be built, or the members cannot batch together).
+
+    The trajectories are :func:`trms_sim.batch.run_batch`'s, each member built as
+    :func:`trms_sim.experiment.run_controller` builds its run (one BLAS thread, the same meta).
     """
-    if len(specs) == 1:
-        return [run_one(specs[0])]
     from threadpoolctl import threadpool_limits
 
-    t0, c0 = time.perf_counter(), time.process_time()
     # One BLAS thread, as run_controller: the same floats as a run in any process.
     with threadpool_limits(limits=1, user_api="blas"):
         built = [_build(s) for s in specs]
         members = [m for m in built if m is not None]
         trajs = _lockstep(members) if len(members) > 1 else None
-        recs: dict[int, dict[str, Any]] = {}
-        if trajs is not None:
-            host, pid = socket.gethostname(), os.getpid()
-            for m, traj in zip(members, trajs, strict=True):
-                rec = new_record(m.spec, host=host, pid=pid)
-                try:
-                    record_outcome(rec, traj)
-                except Exception:  # its metrics failed: it runs alone, which words it
-                    continue
-                recs[id(m.spec)] = rec
-            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-            for rec in recs.values():
-                rec.update(wall_time_s=wall / len(recs), cpu_time_s=cpu / len(recs))
-                rec["batch_size"] = len(recs)
-    return [recs[id(s)] if id(s) in recs else run_one(s) for s in specs]
+    if trajs is None:
+        return [None] * len(specs)
+    got = iter(trajs)
+    return [None if m is None else next(got) for m in built]
+
+
+def run_group(specs: Sequence[Spec]) -> list[dict[str, Any]]:
+    """Run a task of :func:`plan_batches` (the Dask task); return a record per run, in order.
+
+    One spec runs alone (:func:`~trms_sim.sweep.records.run_one`); several run as one
+    lockstep batch (:func:`batch_trajectories`), and a run the batch could not take runs
+    alone after it. Never raises: a run that fails is a failed record, as per run.
+    """
+    if len(specs) == 1:
+        return [run_one(specs[0])]
+    t0, c0 = time.perf_counter(), time.process_time()
+    trajs = batch_trajectories(specs)
+    host, pid = socket.gethostname(), os.getpid()
+    recs: list[dict[str, Any] | None] = []
+    for spec, traj in zip(specs, trajs, strict=True):
+        rec = None
+        if traj is not None:
+            rec = new_record(spec, host=host, pid=pid)
+            try:
+                record_outcome(rec, traj)
+            except Exception:  # its metrics failed: it runs alone, which words it
+                rec = None
+        recs.append(rec)
+    done = [r for r in recs if r is not None]
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    for rec in done:
+        rec.update(wall_time_s=wall / len(done), cpu_time_s=cpu / len(done))
+        rec["batch_size"] = len(done)
+    return [run_one(s) if r is None else r for s, r in zip(specs, recs, strict=True)]

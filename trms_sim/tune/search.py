@@ -1,8 +1,9 @@
 """The search: optuna ask-and-tell in batches, each trial's runs as sweep run records, resume.
 
 A trial is one set of controller parameters, run on every base experiment: one run each,
-executed by :func:`trms_sim.sweep.run_one` (in this process or as a Dask task) and saved as
-``runs/<run_id>.json``, exactly as a sweep's runs. The run id hashes the resolved config, so
+executed as a sweep executes its runs (in this process or as Dask tasks, in lockstep batches
+where they fit: :mod:`trms_sim.sweep.batches`) and saved as ``runs/<run_id>.json``, exactly
+as a sweep's runs. The run id hashes the resolved config, so
 a run already recorded (the defaults' run when a sample repeats it, or every run of a
 resumed tune) is never executed twice.
 
@@ -30,7 +31,17 @@ from trms_sim import __version__
 from trms_sim.config import ConfigError
 from trms_sim.jsonio import dumps
 from trms_sim.provenance import provenance
-from trms_sim.sweep import load_record, new_record, run_one, save_record, write_atomic
+from trms_sim.sweep import (
+    DEFAULT_BATCH_SIZE,
+    load_record,
+    new_record,
+    plan_batches,
+    run_group,
+    save_record,
+    worker_threads,
+    write_atomic,
+)
+from trms_sim.sweep.execute import group_key
 from trms_sim.tune.spec import METRIC_AXES, Tune, metric_value
 
 __all__ = [
@@ -65,7 +76,7 @@ def require_optuna() -> Any:
 
 # ---------------------------------------------------------------------------- one trial
 def trial_specs(tune: Tune, values: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """Return the run specs (:func:`trms_sim.sweep.run_one` input) of one trial, per base."""
+    """Return the run specs (:func:`trms_sim.sweep.run_group` input) of one trial, per base."""
     import hashlib
 
     specs = []
@@ -287,6 +298,7 @@ def run_tune(
     seed: int | None = None,
     client: Any = None,
     batch_size: int = 1,
+    run_batch_size: int = DEFAULT_BATCH_SIZE,
     resume: bool = False,
     on_start: Callable[[int, int], None] | None = None,
     on_trial: Callable[[int, TrialOutcome, dict[str, Any]], None] | None = None,
@@ -300,6 +312,8 @@ def run_tune(
         seed: the sampler seed (the file's ``search.seed`` if None).
         client: a ``distributed.Client``; None runs every run in this process.
         batch_size: trials asked per batch (the worker count), >= 1.
+        run_batch_size: the most runs of a batch of trials that go in one lockstep batch
+            (:mod:`trms_sim.sweep.batches`); 1 runs each alone. The trials are the same.
         resume: continue the study in ``<out>/<tune.name>/``; without it an existing study
             there is an error.
         on_start: called with (trials to run now, trials finished before).
@@ -354,7 +368,7 @@ def run_tune(
                 batch = [study.ask(dists) for _ in range(k)]
             values = [dict(tr.params) for tr in batch]
             specs = [trial_specs(tune, v) for v in values]
-            records = _execute(client, specs, runs_dir)
+            records = _execute(client, specs, runs_dir, run_batch_size)
             for tr, v, sp in zip(batch, values, specs, strict=True):
                 recs = {s["experiment"]: records[s["run_id"]] for s in sp}
                 oc = evaluate_trial(tune, recs)
@@ -409,9 +423,13 @@ def _tell(
 
 
 def _execute(
-    client: Any, specs: list[list[dict[str, Any]]], runs_dir: Path
+    client: Any, specs: list[list[dict[str, Any]]], runs_dir: Path, run_batch_size: int
 ) -> dict[str, dict[str, Any]]:
-    """Run every run of the batch not yet recorded; return all records by run id."""
+    """Run every run of the batch not yet recorded; return all records by run id.
+
+    The runs to do go in lockstep batches of at most ``run_batch_size``
+    (:func:`trms_sim.sweep.plan_batches`), each one task.
+    """
     records: dict[str, dict[str, Any]] = {}
     todo: dict[str, dict[str, Any]] = {}
     for trial_specs_ in specs:
@@ -428,24 +446,36 @@ def _execute(
         save_record(runs_dir, rec)
         records[rec["run_id"]] = rec
 
+    plan = plan_batches(list(todo.values()), run_batch_size, worker_threads(client))
     if client is None:
-        for s in todo.values():
-            done(run_one(s))
-        return records
+        for group in plan.groups:
+            for rec in run_group(group):
+                done(rec)
+    else:
+        _run_on_dask(client, plan.groups, done)
+    return records
+
+
+def _run_on_dask(
+    client: Any, groups: list[list[Any]], done: Callable[[dict[str, Any]], None]
+) -> None:
+    """Run the tasks on Dask, handing each record to ``done`` as its task completes."""
     from distributed import as_completed
 
     futures = {
-        client.submit(run_one, s, key=f"trms-tune-{rid}", pure=False): s for rid, s in todo.items()
+        client.submit(run_group, g, key=group_key(g).replace("trms-", "trms-tune-"), pure=False): g
+        for g in groups
     }
     try:
         for fut in as_completed(list(futures)):
-            s = futures[fut]
+            group = futures[fut]
             try:
-                rec = fut.result()
-            except Exception as exc:  # the worker died: a failed run, the tune goes on
-                rec = new_record(s, status="failed", error=f"{type(exc).__name__}: {exc}")
+                recs = fut.result()
+            except Exception as exc:  # the worker died: failed runs, the tune goes on
+                why = f"{type(exc).__name__}: {exc}"
+                recs = [new_record(s, status="failed", error=why) for s in group]
             fut.release()
-            done(rec)
+            for rec in recs:
+                done(rec)
     finally:
         client.cancel(list(futures))
-    return records
