@@ -234,3 +234,66 @@ def test_a_group_is_split_so_that_every_worker_gets_a_batch(tmp_path):
     assert [len(g) for g in plan_batches(specs, 50, workers=1).groups] == [5]
     assert [len(g) for g in plan_batches(specs, 50, workers=2).groups] == [3, 2]
     assert [len(g) for g in plan_batches(specs, 2, workers=1).groups] == [2, 2, 1]
+
+
+TUNE = f"""
+name = "batched"
+base = ["{ROOT}/experiments/paper_step.toml", "{ROOT}/experiments/gust_hold.toml"]
+set = ["run.duration_s=0.5", "run.seed=0"]
+
+[controller]
+type = "dob_mpc"
+
+[search]
+sampler = "tpe"
+trials = 8
+seed = 3
+startup_trials = 4
+
+[[search.parameters]]
+name = "observer_bandwidth_rad_s"
+low = 10.0
+high = 100.0
+scale = "log"
+
+[[search.parameters]]
+name = "r_weights[1]"
+low = 1.0
+high = 50.0
+
+[[objective]]
+metric = "iae"
+weight = 2.0
+"""
+
+
+def test_a_tune_whose_trials_run_in_batches_takes_the_trials_of_the_unbatched_tune(tmp_path):
+    from trms_sim.tune.search import run_tune
+    from trms_sim.tune.spec import load_tune
+
+    path = tmp_path / "batched.toml"
+    path.write_text(TUNE)
+    tune = load_tune(path)
+    # 4 trials asked at once (optuna's batch ask), 2 experiments each: one batch of 8 runs
+    # (the two experiments share model, period and duration; their references and initial
+    # states are per member), whose members differ in their gains (the searched parameters).
+    batched = run_tune(tune, tmp_path / "a", batch_size=4)
+    alone = run_tune(tune, tmp_path / "b", batch_size=4, run_batch_size=1)
+    assert (batched.n_trials, alone.n_trials) == (8, 8)
+    got = records(batched.out_dir)
+    want = records(alone.out_dir)
+    assert got.keys() == want.keys()
+    assert {r["batch_size"] for r in got.values()} == {8}
+    assert {r["batch_size"] for r in want.values()} == {1}
+    for run_id, w in want.items():
+        assert (got[run_id]["status"], got[run_id]["error"]) == (w["status"], w["error"])
+        assert worst_metric(got[run_id]["metrics"], w["metrics"]) <= TOL
+    import pyarrow.parquet as pq
+
+    rows_a = pq.read_table(batched.out_dir / "trials.parquet").to_pylist()
+    rows_b = pq.read_table(alone.out_dir / "trials.parquet").to_pylist()
+    keys = ("trial", "status", "observer_bandwidth_rad_s", "r_weights[1]")
+    assert [[r[k] for k in keys] for r in rows_a] == [[r[k] for k in keys] for r in rows_b]
+    for a, b in zip(rows_a, rows_b, strict=True):
+        assert abs(a["objective"] - b["objective"]) <= TOL * max(1.0, abs(b["objective"]))
+    assert len({r["observer_bandwidth_rad_s"] for r in rows_a}) == 8
