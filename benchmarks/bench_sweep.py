@@ -7,6 +7,8 @@ per worker (imports, first MuJoCo compile), and the median wall time is reported
 start-up is timed separately. The repeats are interleaved across the modes, so drifting load
 from other processes spreads over all of them; each run's CPU time is kept beside its wall
 time. From the 1-worker rate it estimates what a 10,000-run study of the same mix costs.
+Every run goes alone (``batch_size=1``): the per-run engine's throughput; the same study's
+runs in lockstep batches are ``benchmarks.bench_sweep_batches``.
 
 Run from the repository root::
 
@@ -143,7 +145,9 @@ class Mode:
         self.loads.append(os.getloadavg()[0])
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            result = run_sweep(sweep, Path(tmp), client=self.client)
+            # Batching off: this is the per-run throughput (one run a task); lockstep batches
+            # are measured by benchmarks.bench_sweep_batches.
+            result = run_sweep(sweep, Path(tmp), client=self.client, batch_size=1)
             self.times.append(time.perf_counter() - t0)
             assert result.status_counts["ok"] == len(sweep.runs), result.status_counts
             for p in (result.out_dir / "runs").glob("*.json"):
