@@ -34,6 +34,8 @@ NOT_REGENERATED = {
         ).split()
     },
     "sweep-benchmark": "benchmark timings (python -m benchmarks.bench_sweep), wall clock",
+    "sweep-batches": "a 600-run study batched and run by run, wall clock "
+    "(python -m benchmarks.bench_sweep_batches); tests/test_sweep_batches.py checks the records",
     "robustness-results": "a 400-run Monte Carlo study; tests/test_sweep.py checks its summary",
     "gust-rejection-results": "a Monte Carlo study; tests/test_sweep.py checks the summary code",
     "rotor-lag-results": "the rotor-lag study, 42 rig runs (python -m tools.rotor_lag_study)",

@@ -297,3 +297,44 @@ def test_a_tune_whose_trials_run_in_batches_takes_the_trials_of_the_unbatched_tu
     for a, b in zip(rows_a, rows_b, strict=True):
         assert abs(a["objective"] - b["objective"]) <= TOL * max(1.0, abs(b["objective"]))
     assert len({r["observer_bandwidth_rad_s"] for r in rows_a}) == 8
+
+
+def test_the_cli_batches_by_default_says_so_and_batch_size_1_runs_every_run_alone(tmp_path):
+    from typer.testing import CliRunner
+
+    from trms_sim.cli import app
+
+    path = study(tmp_path, 2)
+    base = ["sweep", str(path), "--workers", "0", "--set", "run.duration_s=0.1"]
+    res = CliRunner().invoke(app, [*base, "-o", str(tmp_path / "a")])
+    assert res.exit_code == 0, res.output
+    assert "6 of 6 run(s) in 3 lockstep batch(es)" in res.output
+    res = CliRunner().invoke(app, [*base, "-o", str(tmp_path / "b"), "--batch-size", "1"])
+    assert res.exit_code == 0, res.output
+    assert "0 of 6 run(s) in 0 lockstep batch(es); alone: batching is off" in res.output
+    for out, size in (("a", 2), ("b", 1)):
+        recs = records(tmp_path / out / "gust_rejection")
+        assert {r["batch_size"] for r in recs.values()} == {size}
+    res = CliRunner().invoke(app, [*base, "-o", str(tmp_path / "c"), "--batch-size", "0"])
+    assert res.exit_code == 2
+
+
+def test_members_whose_controllers_cannot_batch_together_run_alone_with_their_records(tmp_path):
+    # IMPCs of two horizons: their gains differ in shape, so no vectorised batch holds them.
+    specs = specs_of(study(tmp_path, 3), ["run.duration_s=0.3"], "impc")
+    data = tomllib.loads(specs[1]["config_toml"])
+    data["controllers"][0].setdefault("parameters", {})["horizon_steps"] = 7
+    specs[1] = dict(specs[1], config_toml=dump_toml(data), run_id="short-horizon")
+    assert batch_trajectories(specs) == [None, None, None]
+    got = run_group(specs)
+    assert [r["batch_size"] for r in got] == [1, 1, 1]
+    for g, spec in zip(got, specs, strict=True):
+        w = alone_record(spec)
+        assert (g["status"], g["error"]) == (w["status"], w["error"]) == ("ok", None)
+        assert worst_metric(g["metrics"], w["metrics"]) <= TOL
+
+
+def alone_record(spec: dict) -> dict:
+    from trms_sim.sweep import run_one
+
+    return run_one(spec)

@@ -256,8 +256,8 @@ def _build(spec: Spec) -> _Member | None:
         return None
 
 
-def _controllers(members: list[_Member]) -> list[Any] | None:
-    """Build the members' controllers, one per design where the batch shares them.
+def _controllers(members: list[_Member], share: bool) -> list[Any] | None:
+    """Build the members' controllers, with ``share`` one per design where the batch may share.
 
     None when one cannot be built (every member then runs alone: the one that failed gets
     its per-run record, the others are not worth a batch rebuilt around it).
@@ -272,7 +272,7 @@ def _controllers(members: list[_Member]) -> list[Any] | None:
             c = made.get(key)
             if c is None:
                 c = build_controller(m.exp, m.exp.controllers[0], Path(m.spec["base_dir"]))
-                if c.shares_in_batch():
+                if share and c.shares_in_batch():
                     made[key] = c
             out.append(c)
     except Exception:
@@ -280,17 +280,33 @@ def _controllers(members: list[_Member]) -> list[Any] | None:
     return out
 
 
+def _controller_batch(members: list[_Member]) -> Any:
+    """Return the members' :class:`~trms_sim.controller.ControllerBatch`, or None.
+
+    Shared designs first; a class whose batch for these members is the looping default (it
+    needs K distinct instances) or refuses them gets distinct instances once more.
+    """
+    for share in (True, False):
+        ctrls = _controllers(members, share)
+        if ctrls is None:
+            return None
+        try:
+            return type(ctrls[0]).batched(ctrls)
+        except Exception:  # e.g. gains of another shape per member: they run alone
+            continue
+    return None
+
+
 def _lockstep(members: list[_Member]) -> list[Any] | None:
     """Run the members as one lockstep batch; their trajectories, or None if it cannot run."""
     from trms_sim.batch import LockstepPool, run_batch
     from trms_sim.experiment import divergence_limits, initial_state, run_meta
 
-    ctrls = _controllers(members)
-    if ctrls is None:
+    batch = _controller_batch(members)
+    if batch is None:
         return None
     exp = members[0].exp
     try:
-        batch = type(ctrls[0]).batched(ctrls)
         # One thread: a worker is one core (the per-run engine's too).
         with LockstepPool(members[0].plant.model, nthread=0) as pool:
             res = run_batch(
@@ -301,7 +317,7 @@ def _lockstep(members: list[_Member]) -> list[Any] | None:
                        for m in members],
                 pool=pool,
             )  # fmt: skip
-    except Exception:  # e.g. members whose gains differ in shape: they run alone
+    except Exception:  # the batch could not run: its members run alone, from scratch
         return None
     return res.trajectories
 
