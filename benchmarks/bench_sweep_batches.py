@@ -65,6 +65,9 @@ def timed(sweep: Any, client: Any, batch_size: int, out: Path) -> dict[str, Any]
         "load_after": os.getloadavg()[0],
         "status_counts": res.status_counts,
         "batching": res.batching,
+        # The runs' CPU time in the workers: what the load cannot stretch (a batched record
+        # holds its share of its batch's).
+        "cpu_s": sum(float(r.get("cpu_time_s") or 0.0) for r in recs.values()),
         "records": recs,
     }
 
@@ -113,6 +116,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--no-docs", action="store_true")
     args = ap.parse_args(argv)
     sweep = load_sweep(args.sweep, args.set_, args.limit)
+    facts = machine()  # before the runs: the commit that runs, not one made meanwhile
     sizes = [DEFAULT_BATCH_SIZE, 1]
     if args.order == "alone-first":
         sizes.reverse()
@@ -146,7 +150,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "ratio_alone_over_batched": alone["wall_s"] / batched["wall_s"],
         "same_statuses": same_status,
         "worst_metric_difference": diff,
-        "machine": machine(),
+        "machine": facts,
     }
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(doc, indent=2) + "\n")
@@ -180,7 +184,14 @@ def markdown(doc: dict[str, Any]) -> str:
     return "\n".join([
         markdown_table(header, rows),
         "",
-        f"Run by run over batched: {doc['ratio_alone_over_batched']:.2f}x, on {doc['workers']} "
+        f"Run by run over batched: {doc['ratio_alone_over_batched']:.2f}x in wall time"
+        + (
+            f", {doc['alone']['cpu_s'] / doc['batched']['cpu_s']:.2f}x in the runs' CPU time "
+            f"({doc['alone']['cpu_s']:.0f} s against {doc['batched']['cpu_s']:.0f} s)"
+            if doc["batched"].get("cpu_s")
+            else ""
+        )
+        + f", on {doc['workers']} "
         f"local workers, {doc['order']}. {doc['batched']['batching']}. Every record agrees: "
         f"the same statuses and errors, metrics within {doc['worst_metric_difference']:.1g} "
         "relative (wall-clock metrics aside).",
