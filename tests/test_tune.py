@@ -249,16 +249,17 @@ def test_the_metrics_the_tune_file_can_name_are_those_of_a_real_metrics_json(tmp
     res = trms("run", STEP, "--out", tmp_path, "--duration", "0.2", "--no-record", "-q")
     assert res.exit_code == 0
     doc = json.loads((tmp_path / "paper_step" / "metrics.json").read_text())["controllers"]
+    # Not metrics: the outcome, and input_unit, the unit ("N" or "V") the u metrics are in.
+    facts = ("status", "failure", "per_step", "input_unit")
     for m in doc.values():
+        assert m["input_unit"] == "N"  # the paper plant is driven by thrust
         numeric = {
-            k: (sorted(v) if isinstance(v, dict) else None)
-            for k, v in m.items()
-            if k not in ("status", "failure", "per_step")
+            k: (sorted(v) if isinstance(v, dict) else None) for k, v in m.items() if k not in facts
         }
         for k, axes in numeric.items():
             assert k in METRIC_AXES, k
             assert axes == (None if METRIC_AXES[k] is None else sorted(METRIC_AXES[k])), k
-    dob = set(doc["dob_mpc"]) - {"status", "failure", "per_step"}
+    dob = set(doc["dob_mpc"]) - set(facts)
     assert set(METRIC_AXES) - dob == {"solver_fallbacks"}  # the IMPC's only
 
 
