@@ -1,4 +1,5 @@
 import os
+import signal
 import sys
 import tomllib
 from pathlib import Path
@@ -33,6 +34,23 @@ def _limit_loaded_blas() -> None:
 
 
 _limit_loaded_blas()
+
+
+def _take_ctrl_c_again() -> None:
+    """Undo an inherited "ignore SIGINT" before any worker or test process starts.
+
+    A shell without job control starts a background command (``make test &``, a CI runner's
+    job) with SIGINT ignored, and exec keeps that disposition for every process below it: the
+    ``trms`` processes the tests interrupt would then never see their Ctrl-C, and the tests of
+    what Ctrl-C does (tests/test_view_web.py, test_outputs.py, test_failures.py) would wait for
+    their hang bound and fail. A user's Ctrl-C at a terminal always arrives, which is what those
+    tests stand for; a handler set here is reset to the default in every child by exec.
+    """
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+_take_ctrl_c_again()
 
 
 def pytest_configure(config: pytest.Config) -> None:
