@@ -1023,6 +1023,10 @@ class IMPC(Controller[IMPCParams]):
         return self._theta.copy()
 
 
+_FINITE_SQUARES = 1e150
+"""Entries below this in magnitude have finite squares and sums of a few dozen squares."""
+
+
 class IMPCBatch(ControllerBatch):
     """K IMPCs stepped together: θ, the unconstrained optimum and its bound test on K rows.
 
@@ -1050,6 +1054,15 @@ class IMPCBatch(ControllerBatch):
         self._u_lo = np.array([[lo for _, _, lo, _ in c._first_move] for c in members])
         self._u_hi = np.array([[hi for _, _, _, hi in c._first_move] for c in members])
         self._rows = np.arange(self.K)[:, None]
+        # Precomputed for the step's fast path (every row takes the shortcut): one bound
+        # pair for all rows, one column per first move, and whether clipping the first move
+        # of a row inside the bounds can change it (not when its bounds are those bounds).
+        self._lo0 = float(self._lo[0]) if np.all(self._lo == self._lo[0]) else None
+        self._hi0 = float(self._hi[0]) if np.all(self._hi == self._hi[0]) else None
+        self._cols = self._first[0].tolist() if np.all(self._first == self._first[0]) else None
+        self._clip_free = bool(
+            np.all(self._u_lo == self._lo[:, None]) and np.all(self._u_hi == self._hi[:, None])
+        )
         # A member given for several rows: each row that needs its own QPs gets its own copy
         # (built on first need), whose solver keeps that row's warm starts.
         ids = [id(c) for c in members]
@@ -1079,37 +1092,103 @@ class IMPCBatch(ControllerBatch):
         self._have_plan = np.zeros(K, dtype=bool)
         self._fallbacks = np.zeros(K)
         self._theta = np.zeros((K, 2 * self._p + n + m))
+        self._th = np.zeros_like(self._theta)  # the next θ, built in place (the buffers swap)
         self._z = np.zeros((K, self._K_theta.matrix.shape[-2]))
         self._stale = np.zeros(K, dtype=bool)  # the member's solver missed shortcut steps
         self._solved = np.zeros(K, dtype=bool)  # the last step ran in the member itself
+        self._all_prev = False  # every row has a previous state (Δx is X − x_prev)
 
     def step_batch(self, t: float, Y: np.ndarray, R: np.ndarray) -> np.ndarray:
-        """Return the K inputs (K, 2) [N]; QPs only for members whose U* leaves the bounds."""
+        """Return the K inputs (K, 2) [N]; QPs only for members whose U* leaves the bounds.
+
+        Every row's numbers are the member's own operations (θ, U* = K θ, the bound test,
+        the first move); the common instant, all rows inside the bounds, is tested and kept
+        in a few whole-array calls, and only a mixed instant goes row-wise.
+        """
         n, p = self._n, self._p
         X = Y[:, :n]
-        dX = np.where(self._have_prev[:, None], X - self._x_prev, 0.0)
-        th = np.hstack([R, dX, Y[:, :p], self._u])
-        ok = np.isfinite(batch_dot(th, th)) & np.isfinite(batch_dot(X, X))
+        th = self._th
+        th[:, :p] = R
+        dX = th[:, p : p + n]
+        np.subtract(X, self._x_prev, out=dX)
+        if not self._all_prev:
+            dX[~self._have_prev] = 0.0
+        th[:, p + n : 2 * p + n] = Y[:, :p]
+        th[:, 2 * p + n :] = self._u
         Z = self._K_theta.apply(th)
-        inside = ok & (Z.max(axis=1) <= self._hi) & (Z.min(axis=1) >= self._lo) & self.active
-        # The shortcut rows, as IMPC.law leaves them.
-        u_first = Z[self._rows, self._first]
-        u = np.where(
+        if self._all_inside(th, X, Z):
+            self._keep_all(th, X, Z)
+        else:
+            self._keep_some(t, Y, R, th, X, Z)
+        out = self._u.copy()
+        if self.nactive < self.K:
+            out[~self.active] = np.nan
+        return out
+
+    @property
+    def nactive(self) -> int:
+        """How many members are still stepped."""
+        return int(np.count_nonzero(self.active))
+
+    def _all_inside(self, th: np.ndarray, X: np.ndarray, Z: np.ndarray) -> bool:
+        """Return True when every row takes the shortcut, tested on the whole arrays at once.
+
+        Every |entry| of θ and X below 1e150 makes each row's θ·θ and X·X finite (at most a
+        few dozen squares below 1e300), so the rows' finiteness test (θ·θ and X·X finite, as
+        :meth:`IMPC.law`) passes; NaN fails the comparison. With one bound pair for all rows
+        the rows' bound test is the whole Z's.
+        """
+        lo, hi = self._lo0, self._hi0
+        return bool(
+            lo is not None
+            and hi is not None
+            and self.active.all()
+            and np.abs(th).max() < _FINITE_SQUARES
+            and np.abs(X).max() < _FINITE_SQUARES
+            and Z.max() <= hi
+            and Z.min() >= lo
+        )
+
+    def _first_moves(self, Z: np.ndarray) -> np.ndarray:
+        """Return each row's first moves (K, m) as :meth:`IMPC.law` leaves them (clipped)."""
+        u_first = Z[:, self._cols] if self._cols is not None else Z[self._rows, self._first]
+        if self._clip_free:  # only rows inside the bounds are kept: the clip is the identity
+            return u_first
+        return np.where(
             u_first < self._u_lo, self._u_lo, np.where(u_first > self._u_hi, self._u_hi, u_first)
         )
-        self._u = np.where(inside[:, None], u, self._u)
-        self._x_prev = np.where(inside[:, None], X, self._x_prev)
-        self._theta = np.where(inside[:, None], th, self._theta)
-        self._z = np.where(inside[:, None], Z, self._z)
+
+    def _keep_all(self, th: np.ndarray, X: np.ndarray, Z: np.ndarray) -> None:
+        """Every row took the shortcut: keep its first move, state, θ and plan."""
+        self._u[...] = self._first_moves(Z)
+        self._x_prev[...] = X
+        self._th, self._theta = self._theta, th
+        self._z = Z
+        if not self._all_prev:
+            self._have_prev[:] = True
+            self._all_prev = True
+        self._have_plan[:] = True
+        self._stale[:] = True
+        self._solved[:] = False
+
+    def _keep_some(
+        self, t: float, Y: np.ndarray, R: np.ndarray, th: np.ndarray, X: np.ndarray, Z: np.ndarray
+    ) -> None:
+        """Keep the shortcut rows; run every other active row's own law (its QPs)."""
+        ok = np.isfinite(batch_dot(th, th)) & np.isfinite(batch_dot(X, X))
+        inside = ok & (Z.max(axis=1) <= self._hi) & (Z.min(axis=1) >= self._lo) & self.active
+        rows = inside[:, None]
+        np.copyto(self._u, self._first_moves(Z), where=rows)
+        np.copyto(self._x_prev, X, where=rows)
+        np.copyto(self._theta, th, where=rows)
+        np.copyto(self._z, Z, where=rows)
         self._have_prev |= inside
         self._have_plan |= inside
         self._stale |= inside
         self._solved = ~inside & self.active
         for i in np.flatnonzero(self._solved).tolist():
             self._solve_alone(i, t, Y[i], R[i])
-        out = self._u.copy()
-        out[~self.active] = np.nan
-        return out
+        self._all_prev = bool(self._have_prev.all())
 
     def _solve_alone(self, i: int, t: float, y: np.ndarray, r: np.ndarray) -> None:
         """Run member i's own law (its QPs, or its rejection of bad data) from the batch's state."""
