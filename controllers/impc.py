@@ -1063,6 +1063,18 @@ class IMPCBatch(ControllerBatch):
         self._clip_free = bool(
             np.all(self._u_lo == self._lo[:, None]) and np.all(self._u_hi == self._hi[:, None])
         )
+        # Telemetry columns: the state the step used, and those a shortcut row holds constant
+        # (status UNCONSTRAINED, no iterations, no active bound, the shortcut taken).
+        names = [f.name for f in self.telemetry_fields]
+        self._tel_x = [names.index(f"x_hat/x{i + 1}") for i in range(4)]
+        self._tel_const = [
+            names.index(k)
+            for k in ("solver/status", "solver/iterations", "solver/active_bounds",
+                      "solver/used_shortcut")
+        ]  # fmt: skip
+        self._tel_const_values = np.array([float(int(QPStatus.UNCONSTRAINED)), 0.0, 0.0, 1.0])
+        self._tel_fallbacks = names.index("solver/fallbacks")
+        self._tel_cost = names.index("cost")
         # A member given for several rows: each row that needs its own QPs gets its own copy
         # (built on first need), whose solver keeps that row's warm starts.
         ids = [id(c) for c in members]
@@ -1214,23 +1226,31 @@ class IMPCBatch(ControllerBatch):
 
     def telemetry_batch(self) -> dict[str, np.ndarray]:
         """Return each telemetry name to its K values (:meth:`IMPC.telemetry`'s, per row)."""
-        K = self.K
-        x = self._x_prev[:, :4]
-        out = {f"x_hat/x{i + 1}": x[:, i].copy() for i in range(4)}
-        out["solver/status"] = np.full(K, float(int(QPStatus.UNCONSTRAINED)))
-        out["solver/iterations"] = np.zeros(K)
-        out["solver/fallbacks"] = self._fallbacks.copy()
-        out["solver/active_bounds"] = np.zeros(K)
-        out["solver/used_shortcut"] = np.ones(K)
+        out = np.empty((self.K, len(self.telemetry_fields)))
+        self.record_telemetry(out)
+        return {f.name: out[:, i].copy() for i, f in enumerate(self.telemetry_fields)}
+
+    def record_telemetry(self, out: np.ndarray) -> None:
+        """Write the last step's telemetry into ``out`` (K, F) (:meth:`IMPC.telemetry`'s, per row).
+
+        A shortcut row's: its state, the constant solver columns, its fallbacks and the cost
+        θᵀ W θ as (θ W) · θ, the member's own products (NaN before a plan); a row solved in
+        its member: the member's own telemetry; a retired row: NaN.
+        """
+        out[:, self._tel_x] = self._x_prev[:, :4]
+        out[:, self._tel_const] = self._tel_const_values
+        out[:, self._tel_fallbacks] = self._fallbacks
         th = self._theta
-        out["cost"] = np.where(self._have_plan, batch_dot(self._W_theta.apply_left(th), th), np.nan)
+        cost = batch_dot(self._W_theta.apply_left(th), th)
+        if not self._have_plan.all():
+            cost = np.where(self._have_plan, cost, np.nan)
+        out[:, self._tel_cost] = cost
+        fields = self.telemetry_fields
         for i in np.flatnonzero(self._solved & self.active).tolist():
             tel = self.member(i).telemetry()
-            for k in out:
-                out[k][i] = tel[k]
-        for k in out:
-            out[k][~self.active] = np.nan
-        return out
+            out[i] = [tel[f.name] for f in fields]
+        if self.nactive < self.K:
+            out[~self.active] = np.nan
 
     @property
     def x_hat_batch(self) -> np.ndarray:

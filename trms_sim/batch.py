@@ -406,10 +406,7 @@ class _Lockstep:
     def _record(self, j: int) -> None:
         """Keep the controllers' telemetry and estimates of instant j."""
         batch = self.batch
-        tel = batch.telemetry_batch()
-        row = self.TEL[j]
-        for f, name in enumerate(self.tel_names):
-            row[:, f] = tel[name]
+        batch.record_telemetry(self.TEL[j])
         xh = batch.x_hat_batch
         if xh is not None:  # made at the first instant (j = 0), so every row is written
             self.XH = np.empty((self.m, self.K, 4)) if self.XH is None else self.XH

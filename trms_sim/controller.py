@@ -352,6 +352,16 @@ class ControllerBatch:
         self.errors[i] = exc
         self.active[i] = False
 
+    def record_telemetry(self, out: np.ndarray) -> None:
+        """Write the last step's telemetry into ``out`` (K, F), column f the f-th declared field.
+
+        NaN in the rows of retired members. The default writes :meth:`telemetry_batch`'s
+        arrays; a vectorised batch may write its own straight in (the runner's record row).
+        """
+        tel = self.telemetry_batch()
+        for f, field in enumerate(self.telemetry_fields):
+            out[:, f] = tel[field.name]
+
     def telemetry_batch(self) -> dict[str, np.ndarray]:
         """Return the last step's telemetry: each declared name to its K values, shape (K,).
 
