@@ -111,14 +111,18 @@ def test_an_impc_batch_solves_qps_where_the_bounds_bind_and_still_equals_the_run
         assert worst_difference(a, b) <= TOL
 
 
-def test_a_member_that_diverges_ends_alone_and_the_others_run_on():
-    members = study_members("dob_mpc", 3, 5.0)
-    # Member 1: a pitch gust far beyond the rotors' authority tips the beam over.
+@pytest.mark.parametrize("controller", ["dob_mpc", "impc"])
+def test_a_member_that_diverges_ends_alone_and_the_others_run_on(controller):
+    members = study_members(controller, 3, 5.0)
+    # Member 1: a pitch gust far beyond the rotors' authority tips the beam over (the IMPC's
+    # row then solves its own QPs, and once retired leaves the others' rows as they were).
     wild = scaled_gust(members[1], 40.0)
     group = [members[0], wild, members[2]]
     singles = [alone(m) for m in group]
     assert [t.status for t in singles] == ["ok", "diverged", "ok"]
     assert "runaway" in (singles[1].failure or "")
+    if controller == "impc":  # its rotors saturate before it tips: QPs were solved
+        assert np.any(singles[1].telemetry["solver/used_shortcut"] == 0)
     batched = together(group)
     assert len(batched[1].t) == len(singles[1].t) < len(batched[0].t)
     for a, b in zip(batched, singles, strict=True):
