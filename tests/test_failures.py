@@ -258,7 +258,10 @@ def test_ctrl_c_of_a_dask_sweep_keeps_the_runs_done_says_so_and_resumes(tmp_path
     sweep = _sweep_file(tmp_path, 10)  # 20 runs: 10 points x 2 controllers
     out = tmp_path / "out"
     sweep_dir = out / "study"
-    cmd = [TRMS, "sweep", str(sweep), "--workers", "2", "--out", str(out)]
+    # Run by run (--batch-size 1): in lockstep batches the 20 runs would be two batches of 10,
+    # whose records land together, and the sweep could end before the Ctrl-C after the third
+    # record (it did so on CI); what this test checks is the interrupt between records.
+    cmd = [TRMS, "sweep", str(sweep), "--workers", "2", "--batch-size", "1", "--out", str(out)]
     # A session of its own, signalled as a whole: what Ctrl-C in a terminal does.
     code, stdout, stderr = _ctrl_c_when(
         cmd, lambda: len(_records(sweep_dir)) >= 3, "three run records"
