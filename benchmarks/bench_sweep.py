@@ -258,15 +258,17 @@ def main(argv: list[str] | None = None) -> dict:
 
 def publish(doc: dict, args: argparse.Namespace) -> dict:
     """Write the result JSON, print the Markdown table and put it in the docs."""
-    if args.from_json is None or args.from_json.resolve() != args.json.resolve():
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(doc, indent=2) + "\n")
-    table = markdown(doc)
-    print(table)
-    if not args.no_docs:
-        from tools.docgen import replace_block
+    from benchmarks.common import publish_results
 
-        replace_block(args.docs, "sweep-benchmark", table, COMMAND)
+    publish_results(
+        doc,
+        markdown(doc),
+        json_path=args.json,
+        docs=None if args.no_docs else args.docs,
+        block="sweep-benchmark",
+        command=COMMAND,
+        write_json=args.from_json is None or args.from_json.resolve() != args.json.resolve(),
+    )
     return doc
 
 

@@ -152,14 +152,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "worst_metric_difference": diff,
         "machine": facts,
     }
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(doc, indent=2) + "\n")
-    text = markdown(doc)
-    print(text)
-    if not args.no_docs:
-        from tools.docgen import replace_block
+    from benchmarks.common import publish_results
 
-        replace_block(args.docs, "sweep-batches", text, COMMAND)
+    publish_results(
+        doc,
+        markdown(doc),
+        json_path=args.json,
+        docs=None if args.no_docs else args.docs,
+        block="sweep-batches",
+        command=COMMAND,
+    )
     if not same_status or diff > 1e-12:
         raise SystemExit(f"batched records differ from the per-run ones (worst {diff:.3g})")
     return doc
