@@ -119,6 +119,9 @@ def test_unseeded_resets_of_the_native_vector_env_differ_between_copies_and_seed
     a, b = vec.reset(seed=11), vec.reset(seed=11)
     assert data_equivalence(a, b, exact=True)
     assert a[1]["seed"].tolist() == [11, 12, 13]
+    # A seed drawn with numpy is one seed too, as a Python int is (not a list of seeds).
+    c = vec.reset(seed=np.int64(11))
+    assert data_equivalence(a, c, exact=True)
     vec.close()
 
 

@@ -408,12 +408,12 @@ class _Lockstep:
         batch = self.batch
         batch.record_telemetry(self.TEL[j])
         xh = batch.x_hat_batch
-        if xh is not None:  # made at the first instant (j = 0), so every row is written
-            self.XH = np.empty((self.m, self.K, 4)) if self.XH is None else self.XH
+        if xh is not None:  # NaN before a batch's first estimate, as the per-run loop's
+            self.XH = np.full((self.m, self.K, 4), np.nan) if self.XH is None else self.XH
             self.XH[j] = xh
             dh = batch.d_hat_batch
             if dh is not None:
-                self.DH = np.empty((self.m, self.K, 2)) if self.DH is None else self.DH
+                self.DH = np.full((self.m, self.K, 2), np.nan) if self.DH is None else self.DH
                 self.DH[j] = dh
 
     def advance(self, k: int, steps: int) -> None:
@@ -524,7 +524,7 @@ def _member(
         telemetry=tel,
         dt=run.dt,
         control_period_s=run.period * run.dt,
-        meta={**meta, **run_facts(plant, batch.members[0])},
+        meta={**meta, **run_facts(plant, batch.members[i])},  # its own update period
         telemetry_fields=batch.telemetry_fields,
         x_hat=h["XH"],
         d_hat=h["DH"],

@@ -156,6 +156,8 @@ class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
                 ``{"reset_mask": bool array (K,)}`` resets only the copies it selects.
         """
         K = self.num_envs
+        if isinstance(seed, np.integer):  # a seed drawn with numpy (rng.integers) is one int
+            seed = int(seed)
         super().reset(seed=seed if isinstance(seed, int) else None)
         if seed is None or isinstance(seed, int):
             seeds = [None if seed is None else seed + i for i in range(K)]
