@@ -43,6 +43,7 @@ __all__ = [
     "lag_poles",
     "augment_actuator",
     "augmented_nominal",
+    "design_model",
     "observer_output_matrix",
     "embed_gain",
     "thrust_now",
@@ -127,6 +128,19 @@ def augmented_nominal(
         u_min=nominal.u_min,
         u_max=nominal.u_max,
     )
+
+
+def design_model(
+    nominal: NominalModel, time_constant_s: np.ndarray | tuple[float, float] | None
+) -> tuple[np.ndarray | None, NominalModel]:
+    """Return (poles, model): the design model, with the thrust states when τ is given.
+
+    ``time_constant_s`` None: (None, ``nominal``), the paper's design; else the lag poles at
+    the nominal Ts and :func:`augmented_nominal`.
+    """
+    if time_constant_s is None:
+        return None, nominal
+    return lag_poles(time_constant_s, nominal.Ts), augmented_nominal(nominal, time_constant_s)
 
 
 def observer_output_matrix(C: np.ndarray, m: int) -> np.ndarray:

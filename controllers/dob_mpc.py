@@ -29,8 +29,7 @@ from pydantic import Field
 
 from controllers.actuator import (
     ThrustPrediction,
-    augmented_nominal,
-    lag_poles,
+    design_model,
     thrust_now,
     thrust_observer,
 )
@@ -39,9 +38,11 @@ from controllers.estimators import EstimatorName, NonlinearObserver, estimate_fi
 from controllers.plant_model import (
     ENCODER_STD_RAD,
     PlantTrim,
+    check_plant_mode,
     dare_state_weight,
     plant_estimator,
     plant_nominal,
+    plant_observer_spec,
     resting_state,
 )
 from trms_sim.controller import (
@@ -697,7 +698,7 @@ class DOBMPC(Controller[DOBMPCParams]):
     telemetry_fields = TELEMETRY_FIELDS
     needs_design_model: ClassVar[bool] = True
 
-    def __init__(  # noqa: PLR0915 - predates the complexity rules; to split (issue 24)
+    def __init__(
         self,
         nominal: NominalModel,
         params: ControllerParams | Mapping[str, Any] | None = None,
@@ -706,88 +707,24 @@ class DOBMPC(Controller[DOBMPCParams]):
     ) -> None:
         super().__init__(nominal, params)
         pr = self.params
-        nom = nominal
+        check_plant_mode(pr, "dob_mpc")
         self.trim: PlantTrim | None = None
-        terminal: np.ndarray | None = None
-        if pr.estimator != "kalman" and pr.nominal != "plant":
-            raise ControllerError(
-                f"dob_mpc: estimator = {pr.estimator!r} applies to nominal='plant' only (it "
-                "estimates on the plant's own nonlinear model)"
-            )
-        if pr.nominal == "paper":
-            N = pr.horizon_steps
-            Q, R, P = (
-                np.diag(np.asarray(w, dtype=float))
-                for w in (pr.q_weights, pr.r_weights, pr.p_weights)
-            )
-        else:
-            # The plant's own linearisation in deviations about a trim; the terminal cost is
-            # the DARE's state weight about the steady state x_ss(r, d), no output weight.
-            if pr.actuator_time_constant_s is not None:
-                raise ControllerError(
-                    "dob_mpc: actuator_time_constant_s applies to nominal='paper' only (the "
-                    "plant's own model has its rotor dynamics)"
-                )
+        nom = nominal
+        if pr.nominal == "plant":
+            # The plant's own linearisation in deviations about a trim.
             nom, self.trim = plant_nominal(
                 design, design_point_rad=pr.design_point_rad,
                 control_period_s=pr.control_period_s, loop_period_s=nominal.Ts,
                 u_min=None, u_max=None, key="dob_mpc",
             )  # fmt: skip
-            N = pr.plant_horizon_steps
-            Q = np.diag(np.asarray(pr.plant_q_weights, dtype=float))
-            R = np.diag(np.asarray(pr.plant_r_weights, dtype=float))
-            P = np.zeros((nom.p, nom.p))
-            terminal = dare_state_weight(nom.G, nom.H, nom.C.T @ Q @ nom.C, R, "dob_mpc")
         self.design_nominal = nom
         # The design model: the nominal one, or with the thrust states appended.
-        self.actuator_poles: np.ndarray | None = None
-        self.model = nom
-        if pr.actuator_time_constant_s is not None:
-            self.actuator_poles = lag_poles(pr.actuator_time_constant_s, nom.Ts)
-            self.model = augmented_nominal(nom, pr.actuator_time_constant_s)
-        model = self.model
-        args = (model.G, model.H, model.C, model.B_dd, Q, R, P, N)
-        if pr.variant == "paper":
-            self.K_x, self.K_r, self.K_d = dp_gains(*args, terminal)
-        else:
-            self.K_x, self.K_r, self.K_d = offset_free_gains(*args, terminal)
-        # Every stage of the recursion: prediction() rolls the plan out with them, and the
-        # step's cost is the first stage's cost-to-go (cost_form).
-        self._stages: DPSolution = dp_stage_gains(*args, terminal)
-        self._cost_form = cost_form(
-            self._stages, model.G, model.H, model.C, model.B_dd, offset_free=pr.variant != "paper"
-        )
-        # The plan as linear maps of [x̂; d̂; r], flattened for one product each.
-        M_u, M_y, M_x = plan_maps(
-            self._stages, model.G, model.H, model.C, model.B_dd, offset_free=pr.variant != "paper"
-        )
-        self._plan_u = M_u.reshape(-1, M_u.shape[2])
-        self._plan_y = M_y.reshape(-1, M_y.shape[2])
-        self._plan_thrust = M_x[:, nom.n :, :].reshape(-1, M_x.shape[2])
-        observer_args: dict[str, Any] = {
-            "design": pr.observer,
-            "bandwidth_rad_s": pr.observer_bandwidth_rad_s,
-            "state_noise_std": pr.kalman_state_noise_std,
-            "disturbance_noise_std": pr.kalman_disturbance_noise_std,
-            "measurement_noise_std": pr.kalman_measurement_noise_std,
-            "form": pr.observer_form,
-            "n_aux": nom.p,  # the reference r rides in the observer's stacked buffer
-        }
-        self.observer: ESO | NonlinearObserver
-        if self.trim is not None:
-            self.observer = plant_estimator(
-                pr.estimator, design, nom, self.trim,
-                process_std_rad_s2=pr.plant_process_std_rad_s2,
-                disturbance_std_rad_s3=pr.plant_disturbance_std_rad_s3,
-                encoder_std_rad=pr.plant_encoder_std_rad, form=pr.observer_form, n_aux=nom.p,
-            )  # fmt: skip
-        elif self.actuator_poles is None:
-            self.observer = ESO.from_nominal(nom, **observer_args)
-        else:
-            self.observer = thrust_observer(nom, self.actuator_poles, **observer_args)
+        self.actuator_poles, self.model = design_model(nom, pr.actuator_time_constant_s)
+        N = self._design_gains(nom)
+        self.observer: ESO | NonlinearObserver = self._make_observer(design, nom)
         obs = self.observer
         self.n, self.m, self.p = nom.n, nom.m, nom.p
-        self._nx = model.n  # n, or n + m with the actuator model
+        self._nx = self.model.n  # n, or n + m with the actuator model
         self._nz = self._nx + obs.nd
         self._y_obs = np.zeros(self.p + self.m)  # (angles, thrusts) with the actuator model
         self.gain_matrix = np.ascontiguousarray(np.hstack([-self.K_x, -self.K_d, self.K_r]))
@@ -814,6 +751,73 @@ class DOBMPC(Controller[DOBMPCParams]):
         self._calls = 0
         self._u_abs = np.zeros(nom.m)
         self.reset()
+
+    def _weights(self, nom: NominalModel) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+        """Return (N, Q, R, P) of the design: the paper's, or plant mode's (P = 0)."""
+        pr = self.params
+        if self.trim is None:
+            Q, R, P = (
+                np.diag(np.asarray(w, dtype=float))
+                for w in (pr.q_weights, pr.r_weights, pr.p_weights)
+            )
+            return pr.horizon_steps, Q, R, P
+        Q = np.diag(np.asarray(pr.plant_q_weights, dtype=float))
+        R = np.diag(np.asarray(pr.plant_r_weights, dtype=float))
+        return pr.plant_horizon_steps, Q, R, np.zeros((nom.p, nom.p))
+
+    def _design_gains(self, nom: NominalModel) -> int:
+        """Set the law's gains, the DP stages and the plan's maps; return the horizon N.
+
+        In plant mode the terminal cost is the DARE's state weight about the steady state
+        x_ss(r, d), and no output weight.
+        """
+        pr = self.params
+        N, Q, R, P = self._weights(nom)
+        terminal: np.ndarray | None = None
+        if self.trim is not None:
+            terminal = dare_state_weight(nom.G, nom.H, nom.C.T @ Q @ nom.C, R, "dob_mpc")
+        model = self.model
+        args = (model.G, model.H, model.C, model.B_dd, Q, R, P, N)
+        if pr.variant == "paper":
+            self.K_x, self.K_r, self.K_d = dp_gains(*args, terminal)
+        else:
+            self.K_x, self.K_r, self.K_d = offset_free_gains(*args, terminal)
+        # Every stage of the recursion: prediction() rolls the plan out with them, and the
+        # step's cost is the first stage's cost-to-go (cost_form).
+        self._stages: DPSolution = dp_stage_gains(*args, terminal)
+        self._cost_form = cost_form(
+            self._stages, model.G, model.H, model.C, model.B_dd, offset_free=pr.variant != "paper"
+        )
+        # The plan as linear maps of [x̂; d̂; r], flattened for one product each.
+        M_u, M_y, M_x = plan_maps(
+            self._stages, model.G, model.H, model.C, model.B_dd, offset_free=pr.variant != "paper"
+        )
+        self._plan_u = M_u.reshape(-1, M_u.shape[2])
+        self._plan_y = M_y.reshape(-1, M_y.shape[2])
+        self._plan_thrust = M_x[:, nom.n :, :].reshape(-1, M_x.shape[2])
+        return N
+
+    def _make_observer(
+        self, design: DesignModel | None, nom: NominalModel
+    ) -> ESO | NonlinearObserver:
+        """Return the ESO (plant mode's estimator, or on the thrust-augmented model)."""
+        pr = self.params
+        # The reference r rides in the observer's stacked buffer: n_aux = p.
+        if self.trim is not None:
+            spec = plant_observer_spec(pr, pr.observer_form, n_aux=nom.p)
+            return plant_estimator(pr.estimator, design, nom, self.trim, spec)
+        observer_args: dict[str, Any] = {
+            "design": pr.observer,
+            "bandwidth_rad_s": pr.observer_bandwidth_rad_s,
+            "state_noise_std": pr.kalman_state_noise_std,
+            "disturbance_noise_std": pr.kalman_disturbance_noise_std,
+            "measurement_noise_std": pr.kalman_measurement_noise_std,
+            "form": pr.observer_form,
+            "n_aux": nom.p,
+        }
+        if self.actuator_poles is None:
+            return ESO.from_nominal(nom, **observer_args)
+        return thrust_observer(nom, self.actuator_poles, **observer_args)
 
     @property
     def horizon_steps(self) -> int:

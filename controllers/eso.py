@@ -363,7 +363,7 @@ class ESO(EstimateViews):
             stable (spectral radius >= 1), or shapes mismatch.
     """
 
-    def __init__(  # noqa: PLR0915 - predates the complexity rules; to split (issue 24)
+    def __init__(
         self,
         G: np.ndarray,
         H: np.ndarray,
@@ -381,13 +381,29 @@ class ESO(EstimateViews):
         self.nd = self.A_a.shape[0] - self.n
         self.m = self.B_a.shape[1]
         self.p = self.C_a.shape[0]
-        nz, m, p = self.n + self.nd, self.m, self.p
         L = np.asarray(L, dtype=float)
-        if L.size != nz * p:
-            raise ControllerError(f"observer gain L must have shape ({nz}, {p}), got {L.shape}")
+        nz = self.n + self.nd
+        if L.size != nz * self.p:
+            raise ControllerError(
+                f"observer gain L must have shape ({nz}, {self.p}), got {L.shape}"
+            )
         check_detectable(G, C, B_dd)
         self.form: ObserverForm = form
-        self.L = L.reshape(nz, p).copy()
+        self._set_gain(L.reshape(nz, self.p).copy())
+        if form == "current" and self.M is None:
+            raise ControllerError("current form needs an invertible A_a (M = A_a^-1 L)")
+        self._lay_out_buffer(int(n_aux))
+        self._latest = self._next
+        self._corrected = False
+        # No law until fuse_law() is called: a zero gain and no bounds.
+        m = self.m
+        self.fuse_law(np.zeros((m, nz)), np.zeros((m, self.n_aux)), np.full(m, -np.inf),
+                      np.full(m, np.inf))  # fmt: skip
+        self.reset()
+
+    def _set_gain(self, L: np.ndarray) -> None:
+        """Set L and its blocks, the error dynamics and the filter gain M; refuse unstable ones."""
+        self.L = L
         self.L_x = self.L[: self.n]
         self.L_d = self.L[self.n :]
         self.error_matrix = self.A_a - self.L @ self.C_a
@@ -403,10 +419,11 @@ class ESO(EstimateViews):
             self.M = np.linalg.solve(self.A_a, self.L)
         except np.linalg.LinAlgError:
             self.M = None
-        if form == "current" and self.M is None:
-            raise ControllerError("current form needs an invertible A_a (M = A_a^-1 L)")
-        # Stacked buffer layout and the fused product on it.
-        self.n_aux = int(n_aux)
+
+    def _lay_out_buffer(self, n_aux: int) -> None:
+        """Lay out the stacked buffer [ẑ | u | y | aux], the fused product and their views."""
+        nz, m, p = self.n + self.nd, self.m, self.p
+        self.n_aux = n_aux
         self.slice_z = slice(0, nz)
         self.slice_u = slice(nz, nz + m)
         self.slice_y = slice(nz + m, nz + m + p)
@@ -445,12 +462,6 @@ class ESO(EstimateViews):
         self.z_prior = self.buffer[:nz]
         self.x_prior = self.z_prior[: self.n]
         self.d_prior = self.z_prior[self.n :]
-        self._latest = self._next
-        self._corrected = False
-        # No law until fuse_law() is called: a zero gain and no bounds.
-        self.fuse_law(np.zeros((m, nz)), np.zeros((m, self.n_aux)), np.full(m, -np.inf),
-                      np.full(m, np.inf))  # fmt: skip
-        self.reset()
 
     @classmethod
     def from_nominal(

@@ -32,19 +32,20 @@ from pydantic import Field, model_validator
 
 from controllers.actuator import (
     ThrustPrediction,
-    augmented_nominal,
-    lag_poles,
+    design_model,
     thrust_now,
     thrust_observer,
 )
-from controllers.eso import ESO
+from controllers.eso import ESO, ObserverForm
 from controllers.estimators import EstimatorName, NonlinearObserver, estimate_fields
 from controllers.plant_model import (
     ENCODER_STD_RAD,
     PlantTrim,
+    check_plant_mode,
     dare_state_weight,
     plant_estimator,
     plant_nominal,
+    plant_observer_spec,
     resting_state,
 )
 from controllers.qp import QPStatus, SplitQP
@@ -230,7 +231,7 @@ class CondensedQP:
         return j + 0.5 * float(delta @ self.H @ delta)
 
 
-def condense(  # noqa: PLR0915 - predates the complexity rules; to split (issue 24)
+def condense(
     G: np.ndarray,
     H: np.ndarray,
     C: np.ndarray,
@@ -259,19 +260,7 @@ def condense(  # noqa: PLR0915 - predates the complexity rules; to split (issue 
     n, m, p = G.shape[0], H.shape[1], C.shape[0]
     A_m, B_m, C_m = augmented_model(G, H, C)
     na = n + p
-    # Markov parameters C_m A_m^i B_m and free-response rows C_m A_m^j, j = 1..N.
-    markov = np.empty((N, p, m))
-    Fy = np.empty((N * p, na))
-    Ai = np.eye(na)
-    for i in range(N):
-        markov[i] = C_m @ Ai @ B_m
-        Ai = A_m @ Ai
-        Fy[i * p : (i + 1) * p] = C_m @ Ai
-    # y_{k+j} depends on Δu_{k+i} for i < j through C_m A_m^{j−1−i} B_m.
-    Phi = np.zeros((N * p, N * m))
-    for j in range(1, N + 1):
-        for i in range(j):
-            Phi[(j - 1) * p : j * p, i * m : (i + 1) * m] = markov[j - 1 - i]
+    Fy, Phi = _output_response(A_m, B_m, C_m, N)
     D = np.eye(N * m) - np.eye(N * m, k=-m)
     E = np.zeros((N * m, m))
     E[:m] = np.eye(m)
@@ -282,13 +271,7 @@ def condense(  # noqa: PLR0915 - predates the complexity rules; to split (issue 
     Hqp = 2.0 * (PsiTQ @ Psi + (D.T * r_bar) @ D)
     FN = PhiN = PsiN = None
     if terminal is not None:
-        # x_m,N = A_m^N x_m + [A_m^{N−1} B_m … B_m] ΔU: the last block row of the response.
-        FN = np.linalg.matrix_power(A_m, N)
-        PhiN = np.zeros((na, N * m))
-        Ai = np.eye(na)
-        for i in range(N - 1, -1, -1):
-            PhiN[:, i * m : (i + 1) * m] = Ai @ B_m
-            Ai = A_m @ Ai
+        FN, PhiN = _terminal_response(A_m, B_m, N)
         PsiN = PhiN @ D
         Hqp = Hqp + 2.0 * (PsiN.T @ terminal @ PsiN)
     Hqp = 0.5 * (Hqp + Hqp.T)
@@ -310,8 +293,6 @@ def condense(  # noqa: PLR0915 - predates the complexity rules; to split (issue 
     except np.linalg.LinAlgError:
         raise ControllerError("IMPC: the condensed Hessian is not positive definite") from None
     K_theta = -np.linalg.solve(L.T, np.linalg.solve(L, F_theta))
-    lb = np.tile(np.asarray(u_min, dtype=float), N)
-    ub = np.tile(np.asarray(u_max, dtype=float), N)
     # The constant c(θ) = eᵀQ̄e + u_prevᵀR u_prev with e = L_e θ (the blocks of `cost`), and
     # J(U*) = c(θ) + 0.5 U*ᵀH U* + θᵀF_thetaᵀU* = c(θ) + 0.5 θᵀ F_thetaᵀ K_theta θ.
     L_e = np.hstack([T, np.zeros((N * p, n)), np.zeros((N * p, p)), Phi @ E])
@@ -322,31 +303,47 @@ def condense(  # noqa: PLR0915 - predates the complexity rules; to split (issue 
         L_N = np.hstack([np.vstack([np.zeros((n, p)), np.eye(p)]), -FN, PhiN @ E])
         M = M + L_N.T @ terminal @ L_N
     W = M + 0.5 * F_theta.T @ K_theta
-    W_theta = 0.5 * (W + W.T)
     return CondensedQP(
-        N=N,
-        n=n,
-        m=m,
-        p=p,
-        A_m=A_m,
-        B_m=B_m,
-        C_m=C_m,
-        Fy=Fy,
-        Phi=Phi,
-        D=D,
-        E=E,
-        q_bar=q_bar,
-        r_bar=r_bar,
-        H=Hqp,
-        F_theta=F_theta,
-        K_theta=K_theta,
-        lb=lb,
-        ub=ub,
-        W_theta=W_theta,
-        terminal=terminal,
-        FN=FN,
-        PhiN=PhiN,
-    )
+        N=N, n=n, m=m, p=p, A_m=A_m, B_m=B_m, C_m=C_m, Fy=Fy, Phi=Phi, D=D, E=E,
+        q_bar=q_bar, r_bar=r_bar, H=Hqp, F_theta=F_theta, K_theta=K_theta,
+        lb=np.tile(np.asarray(u_min, dtype=float), N),
+        ub=np.tile(np.asarray(u_max, dtype=float), N),
+        W_theta=0.5 * (W + W.T), terminal=terminal, FN=FN, PhiN=PhiN,
+    )  # fmt: skip
+
+
+def _output_response(
+    A_m: np.ndarray, B_m: np.ndarray, C_m: np.ndarray, N: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return (Fy, Phi): the outputs y_{k+1..k+N} = Fy x_m + Phi ΔU of the model (4)."""
+    p, na = C_m.shape
+    m = B_m.shape[1]
+    # Markov parameters C_m A_m^i B_m and free-response rows C_m A_m^j, j = 1..N.
+    markov = np.empty((N, p, m))
+    Fy = np.empty((N * p, na))
+    Ai = np.eye(na)
+    for i in range(N):
+        markov[i] = C_m @ Ai @ B_m
+        Ai = A_m @ Ai
+        Fy[i * p : (i + 1) * p] = C_m @ Ai
+    # y_{k+j} depends on Δu_{k+i} for i < j through C_m A_m^{j−1−i} B_m.
+    Phi = np.zeros((N * p, N * m))
+    for j in range(1, N + 1):
+        for i in range(j):
+            Phi[(j - 1) * p : j * p, i * m : (i + 1) * m] = markov[j - 1 - i]
+    return Fy, Phi
+
+
+def _terminal_response(A_m: np.ndarray, B_m: np.ndarray, N: int) -> tuple[np.ndarray, np.ndarray]:
+    """Return (FN, PhiN): x_m,N = A_m^N x_m + [A_m^{N−1} B_m … B_m] ΔU, the last block row."""
+    na, m = B_m.shape
+    FN = np.linalg.matrix_power(A_m, N)
+    PhiN = np.zeros((na, N * m))
+    Ai = np.eye(na)
+    for i in range(N - 1, -1, -1):
+        PhiN[:, i * m : (i + 1) * m] = Ai @ B_m
+        Ai = A_m @ Ai
+    return FN, PhiN
 
 
 class IMPCParams(ControllerParams):
@@ -534,7 +531,7 @@ class IMPC(Controller[IMPCParams]):
     telemetry_fields = TELEMETRY_FIELDS
     needs_design_model: ClassVar[bool] = True
 
-    def __init__(  # noqa: C901, PLR0915 - predates the complexity rules; to split (issue 24)
+    def __init__(
         self,
         nominal: NominalModel,
         params: ControllerParams | Mapping[str, Any] | None = None,
@@ -543,22 +540,12 @@ class IMPC(Controller[IMPCParams]):
     ) -> None:
         super().__init__(nominal, params)
         pr = self.params
-        nom = nominal
-        N = pr.horizon_steps
-        q_w, r_w = pr.q_weights, pr.r_weights
-        if pr.estimator != "kalman" and pr.nominal != "plant":
-            raise ControllerError(
-                f"impc: estimator = {pr.estimator!r} applies to nominal='plant' only (it "
-                "estimates on the plant's own nonlinear model)"
-            )
+        check_plant_mode(pr, "impc")
+        N, q_w, r_w = pr.horizon_steps, pr.q_weights, pr.r_weights
         # nominal = "plant": the plant's own linearisation in deviations about a trim.
         self.trim: PlantTrim | None = None
+        nom = nominal
         if pr.nominal == "plant":
-            if pr.actuator_time_constant_s is not None:
-                raise ControllerError(
-                    "impc: actuator_time_constant_s applies to nominal='paper' only (the "
-                    "plant's own model has its rotor dynamics)"
-                )
             nom, self.trim = plant_nominal(
                 design, design_point_rad=pr.design_point_rad,
                 control_period_s=pr.control_period_s, loop_period_s=nominal.Ts,
@@ -566,34 +553,52 @@ class IMPC(Controller[IMPCParams]):
             )  # fmt: skip
             N, q_w, r_w = pr.plant_horizon_steps, pr.plant_q_weights, pr.plant_r_weights
         self.design_nominal = nom
-        n, m, p = nom.n, nom.m, nom.p
-        self.n, self.m, self.p, self.N = n, m, p, N
+        self.n, self.m, self.p, self.N = nom.n, nom.m, nom.p, N
         # The design model: the nominal one, or with the thrust states appended.
-        self.actuator_poles: np.ndarray | None = None
-        self.model = nom
-        if pr.actuator_time_constant_s is not None:
-            self.actuator_poles = lag_poles(pr.actuator_time_constant_s, nom.Ts)
-            self.model = augmented_nominal(nom, pr.actuator_time_constant_s)
-        model = self.model
-        nx = model.n  # n, or n + m with the actuator model
-        plant = self.trim is not None
+        self.actuator_poles, self.model = design_model(nom, pr.actuator_time_constant_s)
+        self._set_bounds(nom)
+        self.qp = self._condense(N, q_w, r_w)
+        self.solver = self._split_qp()
+        self._U = self.solver.z  # the plan, permuted order
+        # (input, position of its first move in the permuted plan, lower, upper bound [N]).
+        self._first_move = [
+            (i, int(self.solver.position[i]), float(self.u_min[i]), float(self.u_max[i]))
+            for i in range(self.m)
+        ]
+        form = pr.observer_form or ("current" if self.trim is not None else "predictor")
+        self._current = form == "current"
+        self.observer: ESO | NonlinearObserver | None = self._make_observer(design, nom, form)
+        self._allocate(nom)
+        self.reset()
+
+    def _set_bounds(self, nom: NominalModel) -> None:
+        """Set u_min, u_max: the parameters', else the nominal model's [N or deviations]."""
+        pr = self.params
         # Plant mode: nom's bounds are pr's (or the plant's), already in deviations.
+        plant = self.trim is not None
         lo = nom.u_min if pr.u_min is None or plant else pr.u_min
         hi = nom.u_max if pr.u_max is None or plant else pr.u_max
         self.u_min = np.asarray(lo, dtype=float).copy()
         self.u_max = np.asarray(hi, dtype=float).copy()
         if np.any(self.u_min >= self.u_max):
             raise ControllerError(f"impc: u_min {self.u_min} must be < u_max {self.u_max}")
+
+    def _condense(self, N: int, q_w: tuple[float, float], r_w: tuple[float, float]) -> CondensedQP:
+        """Return the condensed QP of the design model; in plant mode with the DARE's P."""
+        model = self.model
         terminal = None
-        if plant:
+        if self.trim is not None:
             # The DARE of the augmented model (4): x_m'P x_m is its infinite-horizon cost.
             A_m, B_m, C_m = augmented_model(model.G, model.H, model.C)
             terminal = dare_state_weight(A_m, B_m, C_m.T @ np.diag(q_w) @ C_m, np.diag(r_w), "impc")
-        self.qp = condense(
+        return condense(
             model.G, model.H, model.C, N, np.asarray(q_w), np.asarray(r_w),
             self.u_min, self.u_max, terminal,
         )  # fmt: skip
-        qp = self.qp
+
+    def _split_qp(self) -> SplitQP:
+        """Return the per-step solver of :attr:`qp`, with the chosen backend's options."""
+        pr, qp = self.params, self.qp
         opts: dict[str, Any]
         if pr.solver == "daqp":
             opts = {
@@ -609,9 +614,9 @@ class IMPC(Controller[IMPCParams]):
             }
         # Variables of one input (its N predicted values, in time order) stay in one block.
         try:
-            self.solver = SplitQP(
+            return SplitQP(
                 qp.H, qp.K_theta, qp.lb, qp.ub,
-                groups=[np.arange(i, N * m, m) for i in range(m)],
+                groups=[np.arange(i, self.N * self.m, self.m) for i in range(self.m)],
                 backend=pr.solver, options=opts, split=pr.split_qp,
                 shortcut=pr.unconstrained_shortcut, saturated_shortcut=pr.saturated_shortcut,
                 cold_start_guess=pr.cold_start_guess,
@@ -619,33 +624,33 @@ class IMPC(Controller[IMPCParams]):
             )  # fmt: skip
         except ValueError as exc:  # a backend refusing the Hessian is a design error, not a bug
             raise ControllerError(f"IMPC: the QP could not be set up: {exc}") from None
-        self._U = self.solver.z  # the plan, permuted order
-        # (input, position of its first move in the permuted plan, lower, upper bound [N]).
-        self._first_move = [
-            (i, int(self.solver.position[i]), float(self.u_min[i]), float(self.u_max[i]))
-            for i in range(m)
-        ]
-        self.observer: ESO | NonlinearObserver | None = None
-        form = pr.observer_form or ("current" if plant else "predictor")
-        self._current = form == "current"
+
+    def _make_observer(
+        self, design: DesignModel | None, nom: NominalModel, form: ObserverForm
+    ) -> ESO | NonlinearObserver | None:
+        """Return the state estimator: plant mode's, the ESO with ``state_source="observer"``."""
+        pr = self.params
         if self.trim is not None:
-            self.observer = plant_estimator(
-                pr.estimator, design, nom, self.trim,
-                process_std_rad_s2=pr.plant_process_std_rad_s2,
-                disturbance_std_rad_s3=pr.plant_disturbance_std_rad_s3,
-                encoder_std_rad=pr.plant_encoder_std_rad, form=form,
+            return plant_estimator(
+                pr.estimator, design, nom, self.trim, plant_observer_spec(pr, form)
+            )
+        if pr.state_source != "observer":
+            return None
+        if self.actuator_poles is None:
+            return ESO.from_nominal(
+                nom, design=pr.observer, bandwidth_rad_s=pr.observer_bandwidth_rad_s,
+                form=form,
             )  # fmt: skip
-        elif pr.state_source == "observer":
-            if self.actuator_poles is None:
-                self.observer = ESO.from_nominal(
-                    nom, design=pr.observer, bandwidth_rad_s=pr.observer_bandwidth_rad_s,
-                    form=form,
-                )  # fmt: skip
-            else:  # the ESO on the thrust-augmented model, reading the thrusts too
-                self.observer = thrust_observer(
-                    nom, self.actuator_poles, design=pr.observer,
-                    bandwidth_rad_s=pr.observer_bandwidth_rad_s, form=form,
-                )  # fmt: skip
+        # The ESO on the thrust-augmented model, reading the thrusts too.
+        return thrust_observer(
+            nom, self.actuator_poles, design=pr.observer,
+            bandwidth_rad_s=pr.observer_bandwidth_rad_s, form=form,
+        )  # fmt: skip
+
+    def _allocate(self, nom: NominalModel) -> None:
+        """Allocate the per-step buffers and the telemetry dict (its fields per estimator)."""
+        n, m, p = self.n, self.m, self.p
+        nx = self.model.n  # n, or n + m with the actuator model
         # Per-step buffers: θ = [r | Δx | y | u_prev] and its views.
         self._theta = np.zeros(2 * p + nx + m)
         self._th_r = self._theta[:p]
@@ -661,7 +666,7 @@ class IMPC(Controller[IMPCParams]):
         self._C = np.ascontiguousarray(nom.C)
         # A nonlinear estimator's rotor speeds and d̂ are reported too (the instance's
         # declaration; the default's, the class's, is unchanged).
-        self._estimates = pr.estimator != "kalman"
+        self._estimates = self.params.estimator != "kalman"
         if self._estimates:
             # setattr: the contract declares telemetry_fields on the class; the loop reads
             # the instance's, so this instance declares its extra signals there.
@@ -673,7 +678,6 @@ class IMPC(Controller[IMPCParams]):
         self.fallbacks = 0
         self._calls = 0
         self._u_abs = np.zeros(m)
-        self.reset()
 
     @property
     def blocks(self) -> list[np.ndarray]:
@@ -773,7 +777,7 @@ class IMPC(Controller[IMPCParams]):
             np.add(du, trim.u, out=self._u_abs)
         return self._u_abs.copy()
 
-    def law(self, t: float, y: np.ndarray, r: np.ndarray) -> np.ndarray:  # noqa: C901, PLR0915 - predates the complexity rules; to split (issue 24)
+    def law(self, t: float, y: np.ndarray, r: np.ndarray) -> np.ndarray:
         """Return u_k (u1, u2) [N], within the bounds, for measurement y and reference r.
 
         Args:
@@ -789,47 +793,11 @@ class IMPC(Controller[IMPCParams]):
         updated with it.
         """
         self._tel_fresh = False  # this call changes what telemetry() reports
-        obs = self.observer
-        y_ang = y[: self.p]
-        theta = self._theta
         self._th_r[:] = r
-        x = self._x  # this step's state; becomes _x_prev at the end (the buffers swap)
-        poles = self.actuator_poles
-        n = self.n
-        if poles is not None:
-            # The thrust that acts over the next period, from the sensors' reading of the
-            # last one and the command held over it.
-            thrust_now(y[n : n + self.m], self._u, poles, self._F)
-            y_obs = self._y_obs
-            y_obs[: self.p] = y_ang
-            y_obs[self.p :] = self._F
-            y_ang = y_obs  # what the observer reads: the angles and the thrusts
-        if obs is None:
-            x[:n] = y[:n]
-        else:
-            # The observer must not see bad data: test y and r before it does. A sum of
-            # squares is non-finite when any entry is NaN or inf.
-            if not math.isfinite(y_ang @ y_ang + self._th_r @ self._th_r):
-                return self._reject()
-            if self._current:
-                obs.correct(y_ang)
-            np.copyto(x[:n], obs.x_hat[:n])
-        if poles is not None:
-            x[n:] = self._F
-        if self._have_prev:
-            np.subtract(x, self._x_prev, out=self._th_dx)
-        else:
-            if not math.isfinite(x @ x):  # the first step: Δx = 0 would hide a bad x
-                return self._reject()
-            self._th_dx[:] = 0.0
-        self._th_y[:] = y[: self.p]
-        np.copyto(self._th_u, self._u)
-        # θ holds r, Δx and y: one dot product tests all the step's data for NaN and inf.
-        if not math.isfinite(theta @ theta):
+        y_ang = self._observer_reading(y)
+        if not self._load_theta(y, y_ang):
             return self._reject()
-        self._have_prev = True
-        self._x, self._x_prev = self._x_prev, x
-        status = self.solver.solve(theta)
+        status = self.solver.solve(self._theta)
         if self.solver.failed:
             self.fallbacks += 1
         U = self._U
@@ -840,6 +808,7 @@ class IMPC(Controller[IMPCParams]):
             v = U[j]
             u[i] = lo if v < lo else (hi if v > hi else v)
         self._have_plan = True
+        obs = self.observer
         if obs is not None:
             if self._current:
                 obs.predict(u)
@@ -852,6 +821,58 @@ class IMPC(Controller[IMPCParams]):
         self._rejected = False
         self._t = t
         return u.copy()
+
+    def _observer_reading(self, y: np.ndarray) -> np.ndarray:
+        """Return what the observer reads from y: the angles, and the thrusts when modelled."""
+        y_ang = y[: self.p]
+        poles = self.actuator_poles
+        if poles is None:
+            return y_ang
+        # The thrust that acts over the next period, from the sensors' reading of the last
+        # one and the command held over it.
+        n = self.n
+        thrust_now(y[n : n + self.m], self._u, poles, self._F)
+        y_obs = self._y_obs
+        y_obs[: self.p] = y_ang
+        y_obs[self.p :] = self._F
+        return y_obs
+
+    def _load_theta(self, y: np.ndarray, y_ang: np.ndarray) -> bool:
+        """Fill θ's Δx, y and u_{k−1} (r is in) from this step's data; False if not finite.
+
+        On True the step's state becomes the previous one (the buffers swap); on False
+        neither the previous state nor the observer has seen the data.
+        """
+        obs = self.observer
+        x = self._x  # this step's state; becomes _x_prev at the end (the buffers swap)
+        n = self.n
+        if obs is None:
+            x[:n] = y[:n]
+        else:
+            # The observer must not see bad data: test y and r before it does. A sum of
+            # squares is non-finite when any entry is NaN or inf.
+            if not math.isfinite(y_ang @ y_ang + self._th_r @ self._th_r):
+                return False
+            if self._current:
+                obs.correct(y_ang)
+            np.copyto(x[:n], obs.x_hat[:n])
+        if self.actuator_poles is not None:
+            x[n:] = self._F
+        if self._have_prev:
+            np.subtract(x, self._x_prev, out=self._th_dx)
+        else:
+            if not math.isfinite(x @ x):  # the first step: Δx = 0 would hide a bad x
+                return False
+            self._th_dx[:] = 0.0
+        self._th_y[:] = y[: self.p]
+        np.copyto(self._th_u, self._u)
+        # θ holds r, Δx and y: one dot product tests all the step's data for NaN and inf.
+        theta = self._theta
+        if not math.isfinite(theta @ theta):
+            return False
+        self._have_prev = True
+        self._x, self._x_prev = self._x_prev, x
+        return True
 
     def _reject(self) -> np.ndarray:
         """Hold u_{k−1} for a step whose data are not finite; record it as a fallback."""

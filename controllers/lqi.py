@@ -39,7 +39,6 @@ gives the command that compares the two).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from typing import Annotated, Any, ClassVar, Literal, cast
 
@@ -48,6 +47,7 @@ import scipy.linalg as sla
 from pydantic import Field
 
 from controllers.estimators import EstimatorName, NonlinearObserver, nonlinear_observer
+from controllers.plant_model import ENCODER_STD_RAD, decimation
 from trms_sim.controller import (
     BatchMatrix,
     Controller,
@@ -67,9 +67,6 @@ EXTRA_HINT = "pip install trms-sim[control]"
 Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
-
-_ENCODER_STD_RAD = 2 * math.pi / 2048 / math.sqrt(12)
-"""The quantisation noise of a 2048-count encoder, res/√12 [rad]."""
 
 
 def _require_control() -> Any:
@@ -121,7 +118,7 @@ class LQIParams(ControllerParams):
         "omega2 in the measurement; an error where the plant has none) (no unit)",
     )
     encoder_std_rad: Pos = Field(
-        _ENCODER_STD_RAD,
+        ENCODER_STD_RAD,
         description="the Kalman filter's angle-noise std [rad]; default: a 2048-count "
         "encoder's quantisation, 2π/2048/√12",
     )
@@ -192,7 +189,7 @@ class LQI(Controller[LQIParams]):
         TelemetryField("lqi/held", "1", "integrator components held by the anti-windup"),
     )
 
-    def __init__(  # noqa: C901, PLR0915 - predates the complexity rules; to split (issue 24)
+    def __init__(
         self,
         nominal: NominalModel,
         params: ControllerParams | Mapping[str, Any] | None = None,
@@ -207,26 +204,39 @@ class LQI(Controller[LQIParams]):
             design = PlantDesign("trms")
         self.design = design
         p = self.params
-        ratio = p.control_period_s / nominal.Ts
-        self.decimation = int(round(ratio))
-        if self.decimation < 1 or abs(ratio - self.decimation) > 1e-9 * ratio:
-            raise ControllerError(
-                f"lqi: control_period_s = {p.control_period_s:g} s is not a whole multiple of "
-                f"the loop's control period {nominal.Ts:g} s"
-            )
+        self.decimation = decimation(p.control_period_s, nominal.Ts, "lqi")
         self.Ts = self.decimation * nominal.Ts
         try:
             self.x_trim, self.u_trim = design.trim(np.asarray(p.design_point_rad, dtype=float))
         except ValueError as exc:
             raise ControllerError(f"lqi: design_point_rad: {exc}") from None
-        labels = tuple(design.state_labels)
-        n = len(labels)
+        n = len(design.state_labels)
         self.n_rotor = n - 4
         self.A, self.B = design.linearize(self.x_trim, self.u_trim)
         self.Phi, self.Gamma = _zoh(self.A, self.B, self.Ts)
         C = np.zeros((2, n))
         C[0, 0] = C[1, 1] = 1.0
         self.C = C
+        self._design_gains(ct)
+        self._design_feedforward()
+        self._design_filter(ct)
+        # estimator = ekf | ukf: the filter on the nonlinear model replaces the linear one.
+        self.observer: NonlinearObserver | None = None
+        if p.estimator != "kalman":
+            self.observer = nonlinear_observer(
+                design, p.estimator, x_trim=self.x_trim, u_trim=self.u_trim, Ts=self.Ts,
+                process_std_rad_s2=(p.process_std_rad_s2, p.process_std_rad_s2),
+                disturbance_std_rad_s3=p.disturbance_std_rad_s3,
+                encoder_std_rad=p.encoder_std_rad,
+                tachometer_std_rad_s=p.tachometer_std_rad_s if p.use_tachometers else None,
+            )  # fmt: skip
+        self.u_min = np.asarray(design.u_min, dtype=float)
+        self.u_max = np.asarray(design.u_max, dtype=float)
+        self.reset()
+
+    def _design_gains(self, ct: Any) -> None:
+        """Set K = [K_x, K_i], dlqr's gain on the plant augmented with the angle integrators."""
+        p, n, C = self.params, self.x_trim.size, self.C
         # The augmented system: the plant and the integrated angle error.
         Aa = np.block([[self.Phi, np.zeros((n, 2))], [self.Ts * C, np.eye(2)]])
         Ba = np.vstack([self.Gamma, np.zeros((2, 2))])
@@ -239,14 +249,22 @@ class LQI(Controller[LQIParams]):
             raise ControllerError(f"lqi: dlqr refused the design: {exc}") from None
         self.K = np.asarray(K, dtype=float)
         self.K_x, self.K_i = self.K[:, :n], self.K[:, n:]
-        # Reference feedforward: the linear model's steady state at an angle offset.
-        M = np.block([[self.A, self.B], [C, np.zeros((2, 2))]])
+
+    def _design_feedforward(self) -> None:
+        """Set N_x, N_u: the linear model's steady state per unit angle offset."""
+        n = self.x_trim.size
+        M = np.block([[self.A, self.B], [self.C, np.zeros((2, 2))]])
         try:
             N = np.linalg.solve(M, np.vstack([np.zeros((n, 2)), np.eye(2)]))
         except np.linalg.LinAlgError:
             raise ControllerError("lqi: the linearisation has no steady state per angle") from None
         self.N_x, self.N_u = N[:n], N[n:]
-        # The Kalman filter: which entries of y it reads, and their noise.
+
+    def _design_filter(self, ct: Any) -> None:
+        """Set the steady-state Kalman filter: which entries of y it reads, P and the gain M."""
+        p, design = self.params, self.design
+        labels = tuple(design.state_labels)
+        n = len(labels)
         meas = tuple(design.measurement_labels)
         rows = ["x1", "x2"]
         stds = [p.encoder_std_rad] * 2
@@ -278,19 +296,6 @@ class LQI(Controller[LQIParams]):
         # covariance that dlqe's Riccati equation gives.
         self.M = np.linalg.solve(S, self.C_kf @ self.P).T
         self.y_trim = self.C_kf @ self.x_trim
-        # estimator = ekf | ukf: the filter on the nonlinear model replaces the linear one.
-        self.observer: NonlinearObserver | None = None
-        if p.estimator != "kalman":
-            self.observer = nonlinear_observer(
-                design, p.estimator, x_trim=self.x_trim, u_trim=self.u_trim, Ts=self.Ts,
-                process_std_rad_s2=(p.process_std_rad_s2, p.process_std_rad_s2),
-                disturbance_std_rad_s3=p.disturbance_std_rad_s3,
-                encoder_std_rad=p.encoder_std_rad,
-                tachometer_std_rad_s=p.tachometer_std_rad_s if p.use_tachometers else None,
-            )  # fmt: skip
-        self.u_min = np.asarray(design.u_min, dtype=float)
-        self.u_max = np.asarray(design.u_max, dtype=float)
-        self.reset()
 
     @classmethod
     def batched(cls, members: Sequence[Controller[Any]]) -> ControllerBatch:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal, Protocol
 
 import numpy as np
 import scipy.linalg as sla
@@ -38,6 +39,10 @@ from trms_sim.params import TABLE1
 __all__ = [
     "ENCODER_STD_RAD",
     "PlantTrim",
+    "PlantObserverSpec",
+    "PlantModeParams",
+    "check_plant_mode",
+    "plant_observer_spec",
     "decimation",
     "plant_nominal",
     "dare_state_weight",
@@ -67,6 +72,78 @@ class PlantTrim:
     y: np.ndarray
     labels: tuple[str, ...]
     decimation: int
+
+
+@dataclass(frozen=True)
+class PlantObserverSpec:
+    """The plant-mode observer's noise model and buffer layout, as one record.
+
+    The IMPC's and the DOB-MPC's ``plant_*`` parameters give it; :func:`plant_observer` and
+    :func:`plant_estimator` take it, so the five settings are named once.
+
+    Attributes:
+        process_std_rad_s2: white acceleration noise on the rate rows and on the rotor-speed
+            rows [rad/s²].
+        disturbance_std_rad_s3: the random-walk rate of the lumped disturbance d [rad/s³].
+        encoder_std_rad: the angle-noise std [rad].
+        form: ``"predictor"`` or ``"current"`` (:class:`controllers.eso.ESO`).
+        n_aux: spare slots at the end of the observer's stacked buffer (the DOB-MPC's r).
+    """
+
+    process_std_rad_s2: tuple[float, float]
+    disturbance_std_rad_s3: float
+    encoder_std_rad: float
+    form: ObserverForm
+    n_aux: int = 0
+
+
+class PlantModeParams(Protocol):
+    """The parameters the IMPC and the DOB-MPC share for ``nominal = "plant"``."""
+
+    @property
+    def nominal(self) -> Literal["paper", "plant"]: ...  # noqa: D102
+    @property
+    def estimator(self) -> EstimatorName: ...  # noqa: D102
+    @property
+    def actuator_time_constant_s(self) -> tuple[float, float] | None: ...  # noqa: D102
+    @property
+    def plant_process_std_rad_s2(self) -> tuple[float, float]: ...  # noqa: D102
+    @property
+    def plant_disturbance_std_rad_s3(self) -> float: ...  # noqa: D102
+    @property
+    def plant_encoder_std_rad(self) -> float: ...  # noqa: D102
+
+
+def check_plant_mode(params: PlantModeParams, key: str) -> None:
+    """Refuse the settings that apply to one design model only.
+
+    Raises:
+        ControllerError: a nonlinear ``estimator`` without ``nominal = "plant"``, or an
+            actuator model with it (the plant's own model has its rotor dynamics).
+    """
+    if params.estimator != "kalman" and params.nominal != "plant":
+        raise ControllerError(
+            f"{key}: estimator = {params.estimator!r} applies to nominal='plant' only (it "
+            "estimates on the plant's own nonlinear model)"
+        )
+    if params.nominal == "plant" and params.actuator_time_constant_s is not None:
+        raise ControllerError(
+            f"{key}: actuator_time_constant_s applies to nominal='paper' only (the "
+            "plant's own model has its rotor dynamics)"
+        )
+
+
+def plant_observer_spec(
+    params: PlantModeParams, form: ObserverForm, n_aux: int = 0
+) -> PlantObserverSpec:
+    """Return the plant-mode observer's record from a controller's ``plant_*`` parameters."""
+    return PlantObserverSpec(
+        process_std_rad_s2=params.plant_process_std_rad_s2,
+        disturbance_std_rad_s3=params.plant_disturbance_std_rad_s3,
+        encoder_std_rad=params.plant_encoder_std_rad,
+        form=form,
+        n_aux=n_aux,
+    )
 
 
 def decimation(control_period_s: float, loop_period_s: float, key: str) -> int:
@@ -188,35 +265,27 @@ def resting_state(trim: PlantTrim, y0: np.ndarray | None) -> np.ndarray:
     return out
 
 
-def plant_observer(
-    nominal: NominalModel,
-    *,
-    process_std_rad_s2: tuple[float, float],
-    disturbance_std_rad_s3: float,
-    encoder_std_rad: float,
-    form: ObserverForm,
-    n_aux: int = 0,
-) -> ESO:
+def plant_observer(nominal: NominalModel, spec: PlantObserverSpec) -> ESO:
     """Return the ESO on the plant's model, with a steady-state Kalman gain (the DARE).
 
     It estimates every state of the design model (on a rig with rotor dynamics the rotor
     speeds too) and the lumped disturbance d from the angles alone. The bandwidth design
-    does not apply: the plant's model couples the axes. Per-sample noise: white
+    does not apply: the plant's model couples the axes. Per-sample noise (``spec``): white
     acceleration noise held over Ts on the rate rows (``process_std_rad_s2[0]``) and on the
     rotor-speed rows (``[1]``), a random walk of d (``disturbance_std_rad_s3`` · Ts per
     sample), the encoders' quantisation on the angles.
     """
     Ts, n = nominal.Ts, nominal.n
-    a, b = process_std_rad_s2
+    a, b = spec.process_std_rad_s2
     state = [0.0, 0.0, a * Ts, a * Ts] + [b * Ts] * (n - 4)
     return ESO.from_nominal(
         nominal,
         design="kalman",
         state_noise_std=tuple(state),
-        disturbance_noise_std=(disturbance_std_rad_s3 * Ts,) * 2,
-        measurement_noise_std=(encoder_std_rad, encoder_std_rad),
-        form=form,
-        n_aux=n_aux,
+        disturbance_noise_std=(spec.disturbance_std_rad_s3 * Ts,) * 2,
+        measurement_noise_std=(spec.encoder_std_rad, spec.encoder_std_rad),
+        form=spec.form,
+        n_aux=spec.n_aux,
     )
 
 
@@ -225,12 +294,7 @@ def plant_estimator(
     design: DesignModel | None,
     nominal: NominalModel,
     trim: PlantTrim,
-    *,
-    process_std_rad_s2: tuple[float, float],
-    disturbance_std_rad_s3: float,
-    encoder_std_rad: float,
-    form: ObserverForm,
-    n_aux: int = 0,
+    spec: PlantObserverSpec,
 ) -> ESO | NonlinearObserver:
     """Return the plant-mode observer that ``estimator`` names, with the same noise model.
 
@@ -240,17 +304,14 @@ def plant_estimator(
     :func:`plant_nominal`). Both take and give deviations about the trim.
     """
     if estimator == "kalman":
-        return plant_observer(
-            nominal, process_std_rad_s2=process_std_rad_s2,
-            disturbance_std_rad_s3=disturbance_std_rad_s3, encoder_std_rad=encoder_std_rad,
-            form=form, n_aux=n_aux,
-        )  # fmt: skip
+        return plant_observer(nominal, spec)
     if design is None:
         from trms_sim.design import PlantDesign
 
         design = PlantDesign("trms")
     return nonlinear_observer(
         design, estimator, x_trim=trim.x, u_trim=trim.u, Ts=nominal.Ts,
-        process_std_rad_s2=process_std_rad_s2, disturbance_std_rad_s3=disturbance_std_rad_s3,
-        encoder_std_rad=encoder_std_rad, form=form, n_aux=n_aux,
+        process_std_rad_s2=spec.process_std_rad_s2,
+        disturbance_std_rad_s3=spec.disturbance_std_rad_s3,
+        encoder_std_rad=spec.encoder_std_rad, form=spec.form, n_aux=spec.n_aux,
     )  # fmt: skip

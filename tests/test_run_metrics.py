@@ -90,11 +90,11 @@ def _figure_inputs(tmp_path, traj) -> tuple[list[str], set[float]]:
 
 
 def test_a_rig_runs_input_is_in_volts_in_its_metrics_units_and_its_figures_limits(tmp_path):
-    from trms_sim.metrics import input_unit, metric_units
+    from trms_sim.metrics import metric_units
 
     sched = {"times_s": [0.0], "values": [[1.0, -1.0]]}
     traj = _rig_run(tmp_path, {"type": "open_loop", "parameters": sched}, duration_s=0.05)
-    assert input_unit(traj) == "V"
+    assert traj.input_unit == "V"
     m = metrics(traj, np.full(2, -15.0), np.full(2, 15.0))
     assert m["input_unit"] == "V"
     units = metric_units(m["input_unit"])
@@ -113,10 +113,10 @@ def test_a_rig_runs_input_is_in_volts_in_its_metrics_units_and_its_figures_limit
 
 
 def test_a_paper_plant_runs_input_stays_in_newtons_with_the_papers_15_newton_limits(tmp_path):
-    from trms_sim.metrics import METRIC_UNITS, input_unit, metric_units
+    from trms_sim.metrics import METRIC_UNITS, metric_units
 
     traj = _paper_run(tmp_path)
-    assert input_unit(traj) == "N"
+    assert traj.input_unit == "N"
     assert metric_units("N") == METRIC_UNITS and METRIC_UNITS["control_energy"] == "N²·s"
     from trms_sim.export import physics_columns
 

@@ -127,50 +127,55 @@ class _View:
         return self.proc.returncode, out
 
 
-def _proto_strings(buf: bytes) -> list[str]:  # noqa: C901 - predates the complexity rules; to split (issue 24)
+def _proto_strings(buf: bytes) -> list[str]:
     """Every UTF-8 string in a protobuf message, walked without its schema (wire format)."""
     out: list[str] = []
-
-    def varint(i: int) -> tuple[int, int]:
-        value = shift = 0
-        while True:
-            b = buf[i]
-            i += 1
-            value |= (b & 0x7F) << shift
-            shift += 7
-            if b < 0x80:
-                return value, i
-
-    def walk(start: int, stop: int) -> bool:
-        i = start
-        try:
-            while i < stop:
-                key, i = varint(i)
-                wire = key & 7
-                if wire == 0:
-                    _, i = varint(i)
-                elif wire == 1:
-                    i += 8
-                elif wire == 5:
-                    i += 4
-                elif wire == 2:
-                    n, i = varint(i)
-                    if i + n > stop:
-                        return False
-                    if not walk(i, i + n):  # not a sub-message: maybe a string
-                        try:
-                            out.append(buf[i : i + n].decode())
-                        except UnicodeDecodeError:
-                            pass
-                    i += n
-                else:
-                    return False
-        except IndexError:
-            return False
-        return i == stop
-
-    walk(0, len(buf))
+    _proto_walk(buf, 0, len(buf), out)
     return out
+
+
+def _proto_varint(buf: bytes, i: int) -> tuple[int, int]:
+    """Return (the varint at byte i, the index after it)."""
+    value = shift = 0
+    while True:
+        b = buf[i]
+        i += 1
+        value |= (b & 0x7F) << shift
+        shift += 7
+        if b < 0x80:
+            return value, i
+
+
+_PROTO_FIXED_BYTES = {1: 8, 5: 4}
+"""The wire types of fixed size (64- and 32-bit) and their sizes [bytes]."""
+
+
+def _proto_walk(buf: bytes, start: int, stop: int, out: list[str]) -> bool:
+    """Append the strings of buf[start:stop] to out; True if it parses as one message."""
+    i = start
+    try:
+        while i < stop:
+            key, i = _proto_varint(buf, i)
+            wire = key & 7
+            if wire == 0:
+                _, i = _proto_varint(buf, i)
+            elif wire in _PROTO_FIXED_BYTES:
+                i += _PROTO_FIXED_BYTES[wire]
+            elif wire == 2:
+                n, i = _proto_varint(buf, i)
+                if i + n > stop:
+                    return False
+                if not _proto_walk(buf, i, i + n, out):  # not a sub-message: maybe a string
+                    try:
+                        out.append(buf[i : i + n].decode())
+                    except UnicodeDecodeError:
+                        pass
+                i += n
+            else:
+                return False
+    except IndexError:
+        return False
+    return i == stop
 
 
 @pytest.mark.system_component("chromium")

@@ -27,7 +27,13 @@ import numpy as np
 
 from controllers.eso import ESO
 from controllers.estimators import NonlinearObserver, nonlinear_observer
-from controllers.plant_model import PlantTrim, plant_nominal, plant_observer, resting_state
+from controllers.plant_model import (
+    PlantObserverSpec,
+    PlantTrim,
+    plant_nominal,
+    plant_observer,
+    resting_state,
+)
 from tools.docgen import markdown_table, replace_block
 from trms_sim.config import Experiment, load_experiment
 from trms_sim.design import PlantDesign
@@ -107,8 +113,7 @@ def build_filters(design: PlantDesign) -> tuple[dict[str, ESO | NonlinearObserve
     a, sd = 1.0, 1.0  # the LQI's defaults: process noise on every acceleration row, d's walk
     filters: dict[str, ESO | NonlinearObserver] = {
         "kalman": plant_observer(
-            nominal, process_std_rad_s2=(a, a), disturbance_std_rad_s3=sd,
-            encoder_std_rad=ENCODER_STD_RAD, form="current",
+            nominal, PlantObserverSpec((a, a), sd, ENCODER_STD_RAD, form="current")
         ),
         **{
             kind: nonlinear_observer(

@@ -467,6 +467,19 @@ def load_bases(
     return out
 
 
+def check_bases_and_set(bases: Sequence[str], set_: Sequence[str]) -> None:
+    """Check a sweep or tune file's ``base`` (at least one) and ``set`` (``key=value`` items).
+
+    Raises:
+        ValueError: naming the key (a model validator's error, turned into one line).
+    """
+    if not bases:
+        raise ValueError("base: give at least one experiment file")
+    for i, item in enumerate(set_):
+        if "=" not in item:
+            raise ValueError(f"set[{i}]: expected key=value, got {item!r}")
+
+
 def spec_error_line(source: str, exc: ValidationError, root: type[BaseModel]) -> str:
     """One line naming ``source`` and the key of the first error of a sweep or tune file.
 

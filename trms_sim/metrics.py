@@ -20,7 +20,6 @@ __all__ = [
     "metrics",
     "METRIC_UNITS",
     "metric_units",
-    "input_unit",
 ]
 
 METRIC_UNITS: dict[str, str] = {
@@ -60,15 +59,6 @@ def metric_units(input_unit: str = "N") -> dict[str, str]:
     out = dict(METRIC_UNITS)
     out.update({k: f.format(input_unit) for k, f in _INPUT_METRICS.items()})
     return out
-
-
-def input_unit(traj: Trajectory) -> str:
-    """Return the unit of the run's input u, ``"V"`` or ``"N"`` (``meta["input_unit"]``).
-
-    A trajectory saved before runs recorded it is taken as the paper's thrust input, N
-    (:attr:`Trajectory.input_unit`).
-    """
-    return traj.input_unit
 
 
 OUTPUTS = ("x1", "x2")
@@ -162,7 +152,7 @@ def input_metrics(
 ) -> dict[str, dict[str, float]]:
     """Return control energy ∫u² dt [u²·s], total variation Σ|Δu| [u], saturation fraction.
 
-    In the plant's input unit u (:func:`input_unit`: N on the paper's plant, V on the rig).
+    In the plant's input unit u (:attr:`Trajectory.input_unit`: N on the paper's plant, V on the rig).
 
     The saturation fraction is the share of physics steps at which the command reached a
     limit (within ``tol``).
@@ -228,14 +218,14 @@ def metrics(traj: Trajectory, u_min: np.ndarray, u_max: np.ndarray) -> dict[str,
     Saturation is judged against the plant's own input range when the run recorded it
     (``meta["input_limits"]``, every engine run: ±2.5 V on the rig); ``u_min``, ``u_max`` [N]
     are the fallback for a trajectory saved without it. ``input_unit`` names the unit of u
-    (:func:`input_unit`), that of ``control_energy`` and ``total_variation``
+    (:attr:`Trajectory.input_unit`), that of ``control_energy`` and ``total_variation``
     (:func:`metric_units`).
     """
     lim = traj.meta.get("input_limits")
     if lim is not None:
         u_min, u_max = np.asarray(lim[0], dtype=float), np.asarray(lim[1], dtype=float)
     out: dict[str, Any] = {"status": traj.status, "failure": traj.failure}
-    out["input_unit"] = input_unit(traj)
+    out["input_unit"] = traj.input_unit
     if traj.meta.get("traceback"):  # a controller that raised: where, kept with the result
         out["traceback"] = traj.meta["traceback"]
     out["duration_s"] = float(traj.n * traj.dt)

@@ -55,7 +55,6 @@ from tools.reproduction.rules import (
     tracks,
 )
 from trms_sim.figures.runs import display_name
-from trms_sim.metrics import input_unit
 from trms_sim.trajectory import Trajectory
 
 COMMAND = "python -m tools.reproduction"
@@ -306,60 +305,20 @@ def _rules_text() -> str:
     )
 
 
-def _metric_rows(sr: ScenarioResult, labels: Sequence[str]) -> list[list[str]]:  # noqa: C901 - predates the complexity rules; to split (issue 24)
+def _metric_rows(sr: ScenarioResult, labels: Sequence[str]) -> list[list[str]]:
+    """Return the scenario's metrics table, one row per metric, one column per controller.
+
+    A diverged run's metrics are over the part before it diverged: not comparable with a
+    whole run's, so they are shown as *diverged* (its compute times stay numbers).
+    """
     ms = [sr.metrics[k] for k in labels]
-    win = [sr.windowed[k] for k in labels]
-    unit = input_unit(sr.traj(labels[0]))  # one scenario, one plant: N, or V on the rig
-    ds = [sr.dstats.get(k) for k in labels]
-    steps = any(m.get("overshoot_percent", {}).get("x1") is not None for m in ms)
-    rows: list[list[str]] = [["status", *[m["status"] for m in ms]]]
-    for a in AXES:
-        rows.append([f"RMSE {a}, full run [rad]", *[_g(m["rmse"][a]) for m in ms]])
-    for a in AXES:
-        rows.append([f"RMSE {a}, verdict window [rad]", *[_g(w["rmse"][a]) for w in win]])
-    for a in AXES:
-        rows.append([f"IAE {a}, full run [rad·s]", *[_g(m["iae"][a]) for m in ms]])
-    for a in AXES:
-        rows.append([f"max \\|e\\| {a}, full run [rad]", *[_g(m["max_abs_error"][a]) for m in ms]])
-    for a in AXES:
-        rows.append(
-            [f"max \\|e\\| {a}, verdict window [rad]", *[_g(w["max_abs_error"][a]) for w in win]]
-        )
-    if steps:
-        for a in AXES:
-            rows.append(
-                [
-                    f"overshoot {a} (worst step) [%]",
-                    *[_g(m["overshoot_percent"][a], "{:.3g}") for m in ms],
-                ]
-            )
-        for a in AXES:
-            rows.append(
-                [
-                    f"settling 2 % {a} (worst step) [s]",
-                    *[_g(m["settling_time_2pct_s"][a], "{:.3g}") for m in ms],
-                ]
-            )
-    for u in ("u1", "u2"):
-        rows.append(
-            [f"saturated {u} [% of steps]", *[_pct(m["saturation_fraction"][u]) for m in ms]]
-        )
-    for u in ("u1", "u2"):
-        rows.append([f"control energy {u} [{unit}²·s]", *[_g(m["control_energy"][u]) for m in ms]])
-    for i in (1, 2):
-        rows.append(
-            [
-                f"d RMSE d{i}, all samples [rad/s²]",
-                *[_g(d[f"d{i}"]["rmse"]) if d else "–" for d in ds],
-            ]
-        )
-    for i in (1, 2):
-        rows.append(
-            [
-                f"d RMSE / RMS(d) d{i}, transients out [1]",
-                *[_g(d[f"d{i}"]["rel_excl"], "{:.3g}") if d else "–" for d in ds],
-            ]
-        )
+    unit = sr.traj(labels[0]).input_unit  # one scenario, one plant: N, or V on the rig
+    rows: list[list[str]] = [
+        ["status", *[m["status"] for m in ms]],
+        *_tracking_rows(ms, [sr.windowed[k] for k in labels]),
+        *_input_rows(ms, unit),
+        *_estimate_rows([sr.dstats.get(k) for k in labels]),
+    ]
     du = [rms_du(sr.traj(k)) for k in labels]
     for i in (0, 1):
         rows.append([f"rms Δu{i + 1} per step [{unit}]", *[_g(d[i], "{:.3g}") for d in du]])
@@ -376,8 +335,6 @@ def _metric_rows(sr: ScenarioResult, labels: Sequence[str]) -> list[list[str]]: 
             *["yes" if tracks(m.get("rmse_vs_hold") or {}, m["status"]) else "no" for m in ms],
         ]
     )
-    # A diverged run's metrics are over the part before it diverged: not comparable with a
-    # whole run's, so they are not shown as numbers beside them.
     for j, m in enumerate(ms, start=1):
         if m["status"] != "ok":
             for row in rows[1:]:
@@ -385,6 +342,72 @@ def _metric_rows(sr: ScenarioResult, labels: Sequence[str]) -> list[list[str]]: 
     rows.append(["compute p50 [µs]", *[_us(m["compute_time_s"]["p50"]) for m in ms]])
     rows.append(["compute p99 [µs]", *[_us(m["compute_time_s"]["p99"]) for m in ms]])
     rows.append(["deadline misses (> T_s)", *[str(m["deadline_misses"]) for m in ms]])
+    return rows
+
+
+def _tracking_rows(ms: Sequence[dict[str, Any]], win: Sequence[dict[str, Any]]) -> list[list[str]]:
+    """Return the rows of the errors: RMSE, IAE, max |e| (full run, verdict window), steps."""
+    rows: list[list[str]] = []
+    for a in AXES:
+        rows.append([f"RMSE {a}, full run [rad]", *[_g(m["rmse"][a]) for m in ms]])
+    for a in AXES:
+        rows.append([f"RMSE {a}, verdict window [rad]", *[_g(w["rmse"][a]) for w in win]])
+    for a in AXES:
+        rows.append([f"IAE {a}, full run [rad·s]", *[_g(m["iae"][a]) for m in ms]])
+    for a in AXES:
+        rows.append([f"max \\|e\\| {a}, full run [rad]", *[_g(m["max_abs_error"][a]) for m in ms]])
+    for a in AXES:
+        rows.append(
+            [f"max \\|e\\| {a}, verdict window [rad]", *[_g(w["max_abs_error"][a]) for w in win]]
+        )
+    if not any(m.get("overshoot_percent", {}).get("x1") is not None for m in ms):
+        return rows  # no steps in the scenario
+    for a in AXES:
+        rows.append(
+            [
+                f"overshoot {a} (worst step) [%]",
+                *[_g(m["overshoot_percent"][a], "{:.3g}") for m in ms],
+            ]
+        )
+    for a in AXES:
+        rows.append(
+            [
+                f"settling 2 % {a} (worst step) [s]",
+                *[_g(m["settling_time_2pct_s"][a], "{:.3g}") for m in ms],
+            ]
+        )
+    return rows
+
+
+def _input_rows(ms: Sequence[dict[str, Any]], unit: str) -> list[list[str]]:
+    """Return the rows of the inputs: saturation and control energy (``unit``: N or V)."""
+    rows: list[list[str]] = []
+    for u in ("u1", "u2"):
+        rows.append(
+            [f"saturated {u} [% of steps]", *[_pct(m["saturation_fraction"][u]) for m in ms]]
+        )
+    for u in ("u1", "u2"):
+        rows.append([f"control energy {u} [{unit}²·s]", *[_g(m["control_energy"][u]) for m in ms]])
+    return rows
+
+
+def _estimate_rows(ds: Sequence[dict[str, Any] | None]) -> list[list[str]]:
+    """Return the rows of the disturbance estimate's errors ("–" where there is none)."""
+    rows: list[list[str]] = []
+    for i in (1, 2):
+        rows.append(
+            [
+                f"d RMSE d{i}, all samples [rad/s²]",
+                *[_g(d[f"d{i}"]["rmse"]) if d else "–" for d in ds],
+            ]
+        )
+    for i in (1, 2):
+        rows.append(
+            [
+                f"d RMSE / RMS(d) d{i}, transients out [1]",
+                *[_g(d[f"d{i}"]["rel_excl"], "{:.3g}") if d else "–" for d in ds],
+            ]
+        )
     return rows
 
 

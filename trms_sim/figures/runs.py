@@ -33,7 +33,6 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from trms_sim.errors import BadInputError
-from trms_sim.metrics import input_unit
 from trms_sim.params import TABLE1
 from trms_sim.trajectory import Trajectory
 
@@ -354,7 +353,7 @@ def input_range(tr: Trajectory) -> tuple[tuple[tuple[float, float], tuple[float,
         return ((lo, lo), (hi, hi)), "N"
     low = (float(lim[0][0]), float(lim[0][1]))
     high = (float(lim[1][0]), float(lim[1][1]))
-    return (low, high), input_unit(tr)
+    return (low, high), tr.input_unit
 
 
 def tracking_figure(

@@ -6,6 +6,7 @@ Drawn on :class:`matplotlib.figure.Figure` with the Agg canvas: no global backen
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +44,20 @@ def safe_name(key: str) -> str:
     return "".join(c if c.isalnum() or c in "._-" else "_" for c in key)
 
 
-def report_plots(sweep_dir: str | Path, out_dir: str | Path | None = None) -> list[Path]:  # noqa: C901, PLR0915 - predates the complexity rules; to split (issue 24)
+@dataclass(frozen=True)
+class _Table:
+    """A sweep's results table as the report reads it: groups, ok runs and chosen metrics."""
+
+    cols: dict[str, list[Any]]
+    name: str
+    several: bool  # more than one base experiment: groups are experiment/controller
+    groups: list[str]
+    gidx: np.ndarray  # each run's group index
+    ok: np.ndarray  # each run ended ok
+    chosen: list[tuple[str, str]]  # (column, axis label) of REPORT_METRICS with finite values
+
+
+def report_plots(sweep_dir: str | Path, out_dir: str | Path | None = None) -> list[Path]:
     """Plot a sweep's saved table (headless: Agg, no pyplot): PNG files, returned in order written.
 
     * ``distributions.png``: box plots of each metric per controller (per experiment and
@@ -64,105 +78,118 @@ def report_plots(sweep_dir: str | Path, out_dir: str | Path | None = None) -> li
     n = len(cols.get("run_id", []))
     if n == 0:
         raise ConfigError(f"{sweep_dir}: results.parquet has no runs")
+    t = _table(cols, meta.get("name", Path(sweep_dir).name))
+    if not t.chosen:
+        return []
+    written = [_distributions(t, out / "distributions.png")]
+    for key in meta.get("keys") or []:
+        if key in cols:
+            scale = meta.get("scales", {}).get(key, "linear")
+            written.append(_against(t, key, scale, out / f"vs_{safe_name(key)}.png"))
+    return written
+
+
+def _table(cols: dict[str, list[Any]], name: str) -> _Table:
+    """Return the report's view of the results columns ``cols`` of the sweep ``name``."""
     several = len(set(cols["experiment"])) > 1
     groups_of = [
         f"{e}/{c}" if several else c
         for e, c in zip(cols["experiment"], cols["controller"], strict=True)
     ]
     groups = list(dict.fromkeys(groups_of))
-    gidx = np.array([groups.index(g) for g in groups_of])
     ok = np.array([s == "ok" for s in cols["status"]])
     chosen = [
         (c, label)
         for c, label in REPORT_METRICS
         if c in cols and np.isfinite(_floats(cols[c])[ok]).any()
     ]
+    gidx = np.array([groups.index(g) for g in groups_of])
+    return _Table(cols, name, several, groups, gidx, ok, chosen)
+
+
+def _grid(k: int) -> tuple[Figure, list[Any]]:
+    """Return a headless figure with k axes, at most 4 a row (the spare ones hidden)."""
+    ncols = min(4, k)
+    nrows = math.ceil(k / ncols)
+    fig = Figure(figsize=(4.2 * ncols, 3.4 * nrows))
+    FigureCanvasAgg(fig)  # headless: Agg renders the PNG, no pyplot state involved
+    axes = fig.subplots(nrows, ncols, squeeze=False)
+    for ax in axes.flat[k:]:
+        ax.set_visible(False)
+    return fig, list(axes.flat)
+
+
+def _distributions(t: _Table, path: Path) -> Path:
+    """Write the box plots of each chosen metric per group, over the ok runs, to ``path``."""
+    ok, gidx, groups = t.ok, t.gidx, t.groups
+    fig, axes = _grid(len(t.chosen))
+    for ax, (c, label) in zip(axes, t.chosen, strict=False):
+        y = _floats(t.cols[c])
+        data = [y[ok & (gidx == g) & np.isfinite(y)] for g in range(len(groups))]
+        ax.boxplot(data, showfliers=True)
+        ax.set_xticks(range(1, len(groups) + 1), groups, rotation=20 if t.several else 0)
+        ax.set_title(label, fontsize=10)
+        ax.grid(alpha=0.3)
+    counts = "; ".join(
+        f"{g}: {int(np.sum(ok & (gidx == i)))}/{int(np.sum(gidx == i))} ok"
+        for i, g in enumerate(groups)
+    )
+    fig.suptitle(f"{t.name}: metric distributions over the runs that ended ok ({counts})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def _against(t: _Table, key: str, scale: str, path: Path) -> Path:
+    """Write each chosen metric against the varied ``key`` (its ``scale``) to ``path``."""
+    raw = t.cols[key]
+    cats: list[str] | None = None
+    if scale == "category" or not all(v is None or isinstance(v, int | float) for v in raw):
+        cats = list(dict.fromkeys(str(v) for v in raw))
+        x = np.array([cats.index(str(v)) for v in raw], dtype=float)
+    else:
+        x = _floats(raw)
+    fig, axes = _grid(len(t.chosen))
+    for ax, (c, label) in zip(axes, t.chosen, strict=False):
+        _scatter_groups(ax, t, x, _floats(t.cols[c]), jittered=cats is not None)
+        if cats is not None:
+            ax.set_xticks(range(len(cats)), cats, rotation=20)
+        elif scale == "log":
+            ax.set_xscale("log")
+        ax.set_xlabel(key, fontsize=8)
+        ax.set_title(label, fontsize=10)
+        ax.grid(alpha=0.3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper right", fontsize=8)
+    fig.suptitle(f"{t.name}: metrics against {key}")
+    fig.tight_layout(rect=(0, 0, 0.92, 1))
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def _scatter_groups(ax: Any, t: _Table, x: np.ndarray, y: np.ndarray, *, jittered: bool) -> None:
+    """Scatter y against x per group (grid medians joined); mark the runs not ok in red."""
     colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
-    name = meta.get("name", Path(sweep_dir).name)
-    written = []
-
-    def grid(k: int) -> tuple[Any, list[Any]]:
-        ncols = min(4, k)
-        nrows = math.ceil(k / ncols)
-        fig = Figure(figsize=(4.2 * ncols, 3.4 * nrows))
-        FigureCanvasAgg(fig)  # headless: Agg renders the PNG, no pyplot state involved
-        axes = fig.subplots(nrows, ncols, squeeze=False)
-        for ax in axes.flat[k:]:
-            ax.set_visible(False)
-        return fig, list(axes.flat)
-
-    if chosen:
-        fig, axes = grid(len(chosen))
-        for ax, (c, label) in zip(axes, chosen, strict=False):
-            y = _floats(cols[c])
-            data = [y[ok & (gidx == g) & np.isfinite(y)] for g in range(len(groups))]
-            ax.boxplot(data, showfliers=True)
-            ax.set_xticks(range(1, len(groups) + 1), groups, rotation=20 if several else 0)
-            ax.set_title(label, fontsize=10)
-            ax.grid(alpha=0.3)
-        counts = "; ".join(
-            f"{g}: {int(np.sum(ok & (gidx == i)))}/{int(np.sum(gidx == i))} ok"
-            for i, g in enumerate(groups)
+    ok, groups = t.ok, t.groups
+    for g, gname in enumerate(groups):
+        sel = ok & (t.gidx == g)
+        jitter = 0.08 * (g - (len(groups) - 1) / 2) if jittered else 0.0
+        colour = colours[g % len(colours)]
+        ax.scatter(x[sel] + jitter, y[sel], s=12, alpha=0.7, label=gname, color=colour)
+        fin = sel & np.isfinite(y)
+        ux = np.unique(x[fin])
+        if 1 < len(ux) <= 30:  # a grid: join the per-value medians
+            med = [np.median(y[fin & (x == u)]) for u in ux]
+            ax.plot(ux + jitter, med, "-", lw=1, color=colour)
+    bad = ~ok
+    if bad.any():
+        ax.plot(
+            x[bad],
+            np.ones(int(bad.sum())),
+            "x",
+            color="red",
+            ms=6,
+            transform=ax.get_xaxis_transform(),
+            clip_on=False,
+            label="diverged/failed",
         )
-        fig.suptitle(f"{name}: metric distributions over the runs that ended ok ({counts})")
-        fig.tight_layout()
-        path = out / "distributions.png"
-        fig.savefig(path, dpi=110)
-        written.append(path)
-
-    for key in meta.get("keys") or []:
-        if key not in cols or not chosen:
-            continue
-        scale = meta.get("scales", {}).get(key, "linear")
-        raw = cols[key]
-        if scale == "category" or not all(v is None or isinstance(v, int | float) for v in raw):
-            cats = list(dict.fromkeys(str(v) for v in raw))
-            x = np.array([cats.index(str(v)) for v in raw], dtype=float)
-        else:
-            cats, x = None, _floats(raw)
-        fig, axes = grid(len(chosen))
-        for ax, (c, label) in zip(axes, chosen, strict=False):
-            y = _floats(cols[c])
-            for g, gname in enumerate(groups):
-                sel = ok & (gidx == g)
-                jitter = 0.08 * (g - (len(groups) - 1) / 2) if cats is not None else 0.0
-                ax.scatter(
-                    x[sel] + jitter,
-                    y[sel],
-                    s=12,
-                    alpha=0.7,
-                    label=gname,
-                    color=colours[g % len(colours)],
-                )
-                fin = sel & np.isfinite(y)
-                ux = np.unique(x[fin])
-                if 1 < len(ux) <= 30:  # a grid: join the per-value medians
-                    med = [np.median(y[fin & (x == u)]) for u in ux]
-                    ax.plot(ux + jitter, med, "-", lw=1, color=colours[g % len(colours)])
-            bad = ~ok
-            if bad.any():
-                ax.plot(
-                    x[bad],
-                    np.ones(int(bad.sum())),
-                    "x",
-                    color="red",
-                    ms=6,
-                    transform=ax.get_xaxis_transform(),
-                    clip_on=False,
-                    label="diverged/failed",
-                )
-            if cats is not None:
-                ax.set_xticks(range(len(cats)), cats, rotation=20)
-            elif scale == "log":
-                ax.set_xscale("log")
-            ax.set_xlabel(key, fontsize=8)
-            ax.set_title(label, fontsize=10)
-            ax.grid(alpha=0.3)
-        handles, labels = axes[0].get_legend_handles_labels()
-        fig.legend(handles, labels, loc="upper right", fontsize=8)
-        fig.suptitle(f"{name}: metrics against {key}")
-        fig.tight_layout(rect=(0, 0, 0.92, 1))
-        path = out / f"vs_{safe_name(key)}.png"
-        fig.savefig(path, dpi=110)
-        written.append(path)
-    return written

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from trms_sim.config import ConfigError, spec_error_line
+from trms_sim.config import ConfigError, check_bases_and_set, spec_error_line
 
 __all__ = [
     "CONTROLLERS_KEY",
@@ -84,11 +84,7 @@ class SweepConfig(_Strict):
 
     @model_validator(mode="after")
     def _check(self) -> SweepConfig:
-        if not self.bases:
-            raise ValueError("base: give at least one experiment file")
-        for i, item in enumerate(self.set_):
-            if "=" not in item:
-                raise ValueError(f"set[{i}]: expected key=value, got {item!r}")
+        check_bases_and_set(self.bases, self.set_)
         sw = self.sweep
         if sw.mode == "random" and sw.samples is None:
             raise ValueError('sweep.samples: required for mode = "random"')
@@ -105,7 +101,12 @@ class SweepConfig(_Strict):
         return self
 
 
-def _check_vary(where: str, v: VarySpec, mode: str) -> None:  # noqa: C901 - predates the complexity rules; to split (issue 24)
+def _check_vary(where: str, v: VarySpec, mode: str) -> None:
+    """Check one ``sweep.vary`` entry: the keys its mode and distribution use, and no others.
+
+    Raises:
+        ValueError: naming ``where`` and the key.
+    """
     given = {
         k for k in ("values", "low", "high", "num", "mean", "std") if getattr(v, k) is not None
     }
@@ -120,24 +121,33 @@ def _check_vary(where: str, v: VarySpec, mode: str) -> None:  # noqa: C901 - pre
     if v.integer and v.values is not None:
         raise ValueError(f"{where}.integer: applies to generated values, not to values = [...]")
     if mode == "grid":
-        if v.distribution is not None:
-            raise ValueError(
-                f'{where}.distribution: only for mode = "random"; a grid uses values or '
-                "low/high/num"
-            )
-        if v.values is not None:
-            only({"values"}, "a grid with values")
-            if not v.values:
-                raise ValueError(f"{where}.values: empty")
-            return
-        missing = [k for k in ("low", "high", "num") if getattr(v, k) is None]
-        if missing:
-            raise ValueError(f"{where}.{missing[0]}: a grid needs values, or low, high and num")
-        only({"low", "high", "num"}, "a grid")
-        assert v.low is not None and v.high is not None  # checked just above
-        if v.spacing == "log" and not (v.low > 0 and v.high > 0):
-            raise ValueError(f"{where}.low: spacing = 'log' needs low > 0 and high > 0")
+        _check_grid(where, v, only)
+    else:
+        _check_random(where, v, only)
+
+
+def _check_grid(where: str, v: VarySpec, only: Callable[[set[str], str], None]) -> None:
+    """Check a grid entry: values, or low, high and num (``only`` refuses the other keys)."""
+    if v.distribution is not None:
+        raise ValueError(
+            f'{where}.distribution: only for mode = "random"; a grid uses values or low/high/num'
+        )
+    if v.values is not None:
+        only({"values"}, "a grid with values")
+        if not v.values:
+            raise ValueError(f"{where}.values: empty")
         return
+    missing = [k for k in ("low", "high", "num") if getattr(v, k) is None]
+    if missing:
+        raise ValueError(f"{where}.{missing[0]}: a grid needs values, or low, high and num")
+    only({"low", "high", "num"}, "a grid")
+    assert v.low is not None and v.high is not None  # checked just above
+    if v.spacing == "log" and not (v.low > 0 and v.high > 0):
+        raise ValueError(f"{where}.low: spacing = 'log' needs low > 0 and high > 0")
+
+
+def _check_random(where: str, v: VarySpec, only: Callable[[set[str], str], None]) -> None:
+    """Check a random entry: its distribution and the keys it takes (``only``: no others)."""
     if v.num is not None or v.spacing != "linear":
         raise ValueError(f"{where}.num: num and spacing are for grids; random draws use samples")
     dist = v.distribution or ("choice" if v.values is not None else None)
@@ -150,23 +160,19 @@ def _check_vary(where: str, v: VarySpec, mode: str) -> None:  # noqa: C901 - pre
         if not v.values:
             raise ValueError(f"{where}.values: 'choice' needs a non-empty list of values")
         only({"values"}, "'choice'")
-    elif dist in ("uniform", "log_uniform"):
-        for k in ("low", "high"):
-            if getattr(v, k) is None:
-                raise ValueError(f"{where}.{k}: required for {dist!r}")
-        only({"low", "high"}, repr(dist))
-        assert v.low is not None and v.high is not None  # checked just above
-        if v.low > v.high:
-            raise ValueError(f"{where}.high: must be >= low ({v.low}), got {v.high}")
-        if dist == "log_uniform" and v.low <= 0:
-            raise ValueError(f"{where}.low: 'log_uniform' needs low > 0, got {v.low}")
-    else:  # normal, optionally clipped to [low, high]
-        for k in ("mean", "std"):
-            if getattr(v, k) is None:
-                raise ValueError(f"{where}.{k}: required for 'normal'")
+        return
+    need = ("mean", "std") if dist == "normal" else ("low", "high")
+    for k in need:
+        if getattr(v, k) is None:
+            raise ValueError(f"{where}.{k}: required for {dist!r}")
+    if dist == "normal":  # optionally clipped to [low, high]
         only({"mean", "std", "low", "high"}, "'normal'")
-        if v.low is not None and v.high is not None and v.low > v.high:
-            raise ValueError(f"{where}.high: must be >= low ({v.low}), got {v.high}")
+    else:
+        only({"low", "high"}, repr(dist))
+    if v.low is not None and v.high is not None and v.low > v.high:
+        raise ValueError(f"{where}.high: must be >= low ({v.low}), got {v.high}")
+    if dist == "log_uniform" and v.low is not None and v.low <= 0:
+        raise ValueError(f"{where}.low: 'log_uniform' needs low > 0, got {v.low}")
 
 
 def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>") -> SweepConfig:

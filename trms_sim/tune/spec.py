@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from trms_sim.config import (
     ConfigError,
+    check_bases_and_set,
     dump_toml,
     load_bases,
     read_toml,
@@ -159,34 +160,14 @@ class TuneConfig(_Strict):
         return [self.base] if isinstance(self.base, str) else list(self.base)
 
     @model_validator(mode="after")
-    def _check(self) -> TuneConfig:  # noqa: C901 - predates the complexity rules; to split (issue 24)
-        if not self.bases:
-            raise ValueError("base: give at least one experiment file")
-        for i, item in enumerate(self.set_):
-            if "=" not in item:
-                raise ValueError(f"set[{i}]: expected key=value, got {item!r}")
+    def _check(self) -> TuneConfig:
+        check_bases_and_set(self.bases, self.set_)
         names = [p.name for p in self.search.parameters]
         for i, p in enumerate(self.search.parameters):
             where = f"search.parameters[{i}]"
             if p.name in names[:i]:
                 raise ValueError(f"{where}.name: {p.name!r} is searched twice")
-            if p.choices is not None:
-                extra = [k for k in ("low", "high", "step") if getattr(p, k) is not None]
-                if extra or p.scale != "linear":
-                    raise ValueError(f"{where}.{extra[0] if extra else 'scale'}: not with choices")
-                if not p.choices:
-                    raise ValueError(f"{where}.choices: empty")
-                continue
-            for k in ("low", "high"):
-                if getattr(p, k) is None:
-                    raise ValueError(f"{where}.{k}: required (or give choices)")
-            assert p.low is not None and p.high is not None  # checked just above
-            if not p.low < p.high:
-                raise ValueError(f"{where}.high: must be > low ({p.low}), got {p.high}")
-            if p.scale == "log" and p.low <= 0:
-                raise ValueError(f"{where}.low: scale = 'log' needs low > 0, got {p.low}")
-            if p.scale == "log" and p.step is not None:
-                raise ValueError(f"{where}.step: only with scale = 'linear'")
+            _check_parameter(where, p)
         for i, t in enumerate(self.objective):
             _check_metric(f"objective[{i}]", t.metric, t.axes)
         for i, b in enumerate(self.constraints.metric):
@@ -197,6 +178,27 @@ class TuneConfig(_Strict):
             if b.min is not None and b.max is not None and b.min > b.max:
                 raise ValueError(f"{where}.max: must be >= min ({b.min}), got {b.max}")
         return self
+
+
+def _check_parameter(where: str, p: ParameterSpec) -> None:
+    """Check one searched parameter: choices alone, or a range (low < high, log: low > 0)."""
+    if p.choices is not None:
+        extra = [k for k in ("low", "high", "step") if getattr(p, k) is not None]
+        if extra or p.scale != "linear":
+            raise ValueError(f"{where}.{extra[0] if extra else 'scale'}: not with choices")
+        if not p.choices:
+            raise ValueError(f"{where}.choices: empty")
+        return
+    for k in ("low", "high"):
+        if getattr(p, k) is None:
+            raise ValueError(f"{where}.{k}: required (or give choices)")
+    assert p.low is not None and p.high is not None  # checked just above
+    if not p.low < p.high:
+        raise ValueError(f"{where}.high: must be > low ({p.low}), got {p.high}")
+    if p.scale == "log" and p.low <= 0:
+        raise ValueError(f"{where}.low: scale = 'log' needs low > 0, got {p.low}")
+    if p.scale == "log" and p.step is not None:
+        raise ValueError(f"{where}.step: only with scale = 'linear'")
 
 
 def _check_metric(where: str, metric: str, axes: list[str] | None) -> None:
@@ -306,58 +308,34 @@ def _strip(ann: Any) -> Any:
     return ann
 
 
-def _resolve_param(where: str, p: ParameterSpec, cls: Any, checked: Any) -> SearchParam:  # noqa: C901 - predates the complexity rules; to split (issue 24)
+def _resolve_param(where: str, p: ParameterSpec, cls: Any, checked: Any) -> SearchParam:
+    """Return the searched parameter ``p`` resolved against the controller class's schema.
+
+    ``checked``: the controller's validated parameters (the fixed values, else defaults).
+
+    Raises:
+        ConfigError: naming ``where`` and the key.
+    """
     m = _PARAM_NAME.match(p.name)
     fields = cls.Params.model_fields
-    valid = ", ".join(fields)
     if m is None or m.group(1) not in fields:
         raise ConfigError(
             f"{where}.name: {cls.key or cls.__name__} has no parameter {p.name!r}; "
-            f"parameters: {valid}"
+            f"parameters: {', '.join(fields)}"
         )
     field, index = m.group(1), (int(m.group(2)) if m.group(2) is not None else None)
     ann = _strip(fields[field].annotation)
     default = getattr(checked, field)  # the fixed value, else the schema's default
     tuple_default = None
     if typing.get_origin(ann) is tuple:
-        elems = typing.get_args(ann)
-        if index is None:
-            raise ConfigError(
-                f"{where}.name: {field!r} is a list of {len(elems)}; search one element, "
-                f"e.g. {field}[0]"
-            )
-        if index >= len(elems):
-            raise ConfigError(f"{where}.name: {field!r} has elements [0] to [{len(elems) - 1}]")
-        ann = _strip(elems[index])
-        if default is None:
-            raise ConfigError(
-                f"{where}.name: {field!r} has no default list; fix it in controller.parameters"
-            )
-        tuple_default = tuple(default)
-        default = tuple_default[index]
+        ann, tuple_default, default = _element(where, field, index, ann, default)
     elif index is not None:
         raise ConfigError(f"{where}.name: {field!r} is a single value, not a list")
-    if p.choices is not None:
-        kind = "categorical"
-    elif ann is int:
-        kind = "int"
-        for k in ("low", "high"):
-            if float(getattr(p, k)) != int(getattr(p, k)):
-                raise ConfigError(f"{where}.{k}: {field!r} is an integer; got {getattr(p, k)}")
-        if p.step is not None and float(p.step) != int(p.step):
-            raise ConfigError(f"{where}.step: {field!r} is an integer; got {p.step}")
-    elif ann is float:
-        kind = "float"
-    else:
-        raise ConfigError(
-            f"{where}.name: {p.name!r} is not a number ({getattr(ann, '__name__', ann)}); "
-            "search it with choices = [...]"
-        )
     return SearchParam(
         name=p.name,
         field=field,
         index=index,
-        kind=kind,
+        kind=_kind(where, p, field, ann),
         low=None if p.low is None else float(p.low),
         high=None if p.high is None else float(p.high),
         log=p.scale == "log",
@@ -365,6 +343,53 @@ def _resolve_param(where: str, p: ParameterSpec, cls: Any, checked: Any) -> Sear
         choices=None if p.choices is None else tuple(p.choices),
         default=default,
         tuple_default=tuple_default,
+    )
+
+
+def _element(
+    where: str, field: str, index: int | None, ann: Any, default: Any
+) -> tuple[Any, tuple[Any, ...], Any]:
+    """Return (annotation, whole default list, default) of element ``index`` of a list.
+
+    Raises:
+        ConfigError: no index, an index past the end, or no default list.
+    """
+    elems = typing.get_args(ann)
+    if index is None:
+        raise ConfigError(
+            f"{where}.name: {field!r} is a list of {len(elems)}; search one element, "
+            f"e.g. {field}[0]"
+        )
+    if index >= len(elems):
+        raise ConfigError(f"{where}.name: {field!r} has elements [0] to [{len(elems) - 1}]")
+    if default is None:
+        raise ConfigError(
+            f"{where}.name: {field!r} has no default list; fix it in controller.parameters"
+        )
+    whole = tuple(default)
+    return _strip(elems[index]), whole, whole[index]
+
+
+def _kind(where: str, p: ParameterSpec, field: str, ann: Any) -> str:
+    """Return the search kind of ``p``: categorical (choices), int or float (its annotation).
+
+    Raises:
+        ConfigError: a non-integer range of an integer, or a range of a non-number.
+    """
+    if p.choices is not None:
+        return "categorical"
+    if ann is int:
+        for k in ("low", "high"):
+            if float(getattr(p, k)) != int(getattr(p, k)):
+                raise ConfigError(f"{where}.{k}: {field!r} is an integer; got {getattr(p, k)}")
+        if p.step is not None and float(p.step) != int(p.step):
+            raise ConfigError(f"{where}.step: {field!r} is an integer; got {p.step}")
+        return "int"
+    if ann is float:
+        return "float"
+    raise ConfigError(
+        f"{where}.name: {p.name!r} is not a number ({getattr(ann, '__name__', ann)}); "
+        "search it with choices = [...]"
     )
 
 
@@ -449,7 +474,7 @@ class Tune:
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def load_tune(path: str | Path, overrides: typing.Sequence[str] = ()) -> Tune:  # noqa: C901 - predates the complexity rules; to split (issue 24)
+def load_tune(path: str | Path, overrides: typing.Sequence[str] = ()) -> Tune:
     """Read and validate a tune file, its bases and its search space against the controller.
 
     Args:
@@ -466,7 +491,6 @@ def load_tune(path: str | Path, overrides: typing.Sequence[str] = ()) -> Tune:  
         ConfigError: one line naming the tune file and the key.
     """
     from trms_sim.config import parse_experiment
-    from trms_sim.controller import ControllerError, registry
 
     path = Path(path)
     src = str(path)
@@ -475,30 +499,9 @@ def load_tune(path: str | Path, overrides: typing.Sequence[str] = ()) -> Tune:  
         Base(name=exp.name or bpath.stem, path=bpath, data=data)
         for bpath, exp, data in load_bases(path, cfg.bases, [*cfg.set_, *overrides], src)
     ]
-    names = [b.name for b in bases]
-    groups: list[tuple[str, typing.Sequence[ObjectiveTerm | MetricBound]]] = [
-        ("objective", cfg.objective),
-        ("constraints.metric", cfg.constraints.metric),
-    ]
-    for key, items in groups:
-        for i, item in enumerate(items):
-            for j, e in enumerate(item.experiments or []):
-                if e not in names:
-                    raise ConfigError(
-                        f"{src}: {key}[{i}].experiments[{j}]: no base experiment {e!r}; "
-                        f"bases: {', '.join(names)}"
-                    )
-    reg = registry()
+    _check_experiment_names(src, cfg, [b.name for b in bases])
     cc = cfg.controller
-    if cc.type not in reg:
-        raise ConfigError(
-            f"{src}: controller.type: unknown controller {cc.type!r}; available: {', '.join(reg)}"
-        )
-    cls = reg[cc.type]
-    try:
-        checked = cls.validate_params(cc.parameters)
-    except ControllerError as exc:
-        raise ConfigError(f"{src}: controller.parameters: {exc}") from None
+    cls, checked = _controller_class(src, cc)
     space = []
     for i, p in enumerate(cfg.search.parameters):
         where = f"{src}: search.parameters[{i}]"
@@ -510,19 +513,7 @@ def load_tune(path: str | Path, overrides: typing.Sequence[str] = ()) -> Tune:  
             )
         space.append(sp)
     fixed = dict(cc.parameters)
-    # The controller must accept both ends of every range (and every choice).
-    for i, sp in enumerate(space):
-        ends = list(sp.choices or ()) if sp.kind == "categorical" else list(sp.bounds)
-        for end in ends:
-            try:
-                cls.validate_params(controller_parameters(space, fixed, {sp.name: end}))
-            except ControllerError as exc:
-                key = "low" if end == sp.low else "high"
-                key = "choices" if sp.kind == "categorical" else key
-                raise ConfigError(
-                    f"{src}: search.parameters[{i}].{key}: the controller refuses "
-                    f"{sp.name} = {end!r}: {exc}"
-                ) from None
+    _check_range_ends(src, cls, space, fixed)
     for b in bases:  # the controller entry with its defaults must make a valid experiment
         entry = {"type": cc.type, "parameters": controller_parameters(space, fixed, {})}
         parse_experiment(dict(b.data, controllers=[entry]), f"{src} (base {b.path})")
@@ -537,6 +528,57 @@ def load_tune(path: str | Path, overrides: typing.Sequence[str] = ()) -> Tune:  
         fixed=fixed,
         source_text=path.read_text(),
     )
+
+
+def _check_experiment_names(src: str, cfg: TuneConfig, names: list[str]) -> None:
+    """Refuse an objective term or a bound that names an experiment no base has."""
+    groups: list[tuple[str, typing.Sequence[ObjectiveTerm | MetricBound]]] = [
+        ("objective", cfg.objective),
+        ("constraints.metric", cfg.constraints.metric),
+    ]
+    for key, items in groups:
+        for i, item in enumerate(items):
+            for j, e in enumerate(item.experiments or []):
+                if e not in names:
+                    raise ConfigError(
+                        f"{src}: {key}[{i}].experiments[{j}]: no base experiment {e!r}; "
+                        f"bases: {', '.join(names)}"
+                    )
+
+
+def _controller_class(src: str, cc: ControllerEntry) -> tuple[Any, Any]:
+    """Return (the registered class of ``controller.type``, its validated fixed parameters)."""
+    from trms_sim.controller import ControllerError, registry
+
+    reg = registry()
+    if cc.type not in reg:
+        raise ConfigError(
+            f"{src}: controller.type: unknown controller {cc.type!r}; available: {', '.join(reg)}"
+        )
+    cls = reg[cc.type]
+    try:
+        checked = cls.validate_params(cc.parameters)
+    except ControllerError as exc:
+        raise ConfigError(f"{src}: controller.parameters: {exc}") from None
+    return cls, checked
+
+
+def _check_range_ends(src: str, cls: Any, space: list[SearchParam], fixed: dict[str, Any]) -> None:
+    """Refuse a range end (or a choice) that the controller's own validation refuses."""
+    from trms_sim.controller import ControllerError
+
+    for i, sp in enumerate(space):
+        ends = list(sp.choices or ()) if sp.kind == "categorical" else list(sp.bounds)
+        for end in ends:
+            try:
+                cls.validate_params(controller_parameters(space, fixed, {sp.name: end}))
+            except ControllerError as exc:
+                key = "low" if end == sp.low else "high"
+                key = "choices" if sp.kind == "categorical" else key
+                raise ConfigError(
+                    f"{src}: search.parameters[{i}].{key}: the controller refuses "
+                    f"{sp.name} = {end!r}: {exc}"
+                ) from None
 
 
 # ---------------------------------------------------------------------------- metric values
