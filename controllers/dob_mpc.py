@@ -198,18 +198,7 @@ def dp_stage_gains(
     Bw = np.hstack([np.zeros((n, p)), B_dd])
     CQC = C.T @ Q @ C
     ErQEr = Er.T @ Q @ Er
-    S[N] = C.T @ P @ C
-    F[N] = -C.T @ P
-    E[N] = 0.0
-    Gam[N] = Er.T @ P @ Er
-    if terminal_state_weight is not None:
-        Px = np.asarray(terminal_state_weight, dtype=float)
-        X_d, X_r, _, _ = steady_state_target(G, H, C, B_dd)
-        Xw = np.hstack([X_r, X_d])  # x_ss = Xw [r; d]
-        S[N] += Px
-        F[N] -= Px @ X_r
-        E[N] = -Px @ X_d
-        Gam[N] += Xw.T @ Px @ Xw
+    _terminal_stage((S[N], F[N], E[N], Gam[N]), G, H, C, B_dd, P, terminal_state_weight)
     for k in range(N - 1, -1, -1):
         Sn, Fn, En = S[k + 1], F[k + 1], E[k + 1]
         HS = H.T @ Sn
@@ -229,6 +218,33 @@ def dp_stage_gains(
         Gk = Gam[k + 1] + ErQEr + Bw.T @ Sn @ Bw + T.T @ Bw + Bw.T @ T - Y.T @ sla.cho_solve(Wc, Y)
         Gam[k] = 0.5 * (Gk + Gk.T)
     return DPSolution(K_x, K_r, K_d, S, F, E, Gam)
+
+
+def _terminal_stage(
+    stage: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    G: np.ndarray,
+    H: np.ndarray,
+    C: np.ndarray,
+    B_dd: np.ndarray,
+    P: np.ndarray,
+    terminal_state_weight: np.ndarray | None,
+) -> None:
+    """Fill (S_N, F_N, E_N, Γ_N) in place: the terminal cost of :func:`dp_stage_gains`."""
+    S_N, F_N, E_N, Gam_N = stage
+    p, nd = C.shape[0], B_dd.shape[1]
+    Er = np.hstack([np.eye(p), np.zeros((p, nd))])
+    S_N[:] = C.T @ P @ C
+    F_N[:] = -C.T @ P
+    E_N[:] = 0.0
+    Gam_N[:] = Er.T @ P @ Er
+    if terminal_state_weight is not None:
+        Px = np.asarray(terminal_state_weight, dtype=float)
+        X_d, X_r, _, _ = steady_state_target(G, H, C, B_dd)
+        Xw = np.hstack([X_r, X_d])  # x_ss = Xw [r; d]
+        S_N += Px
+        F_N -= Px @ X_r
+        E_N[:] = -Px @ X_d
+        Gam_N += Xw.T @ Px @ Xw
 
 
 def dp_gains(

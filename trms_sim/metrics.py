@@ -152,7 +152,8 @@ def input_metrics(
 ) -> dict[str, dict[str, float]]:
     """Return control energy ∫u² dt [u²·s], total variation Σ|Δu| [u], saturation fraction.
 
-    In the plant's input unit u (:attr:`Trajectory.input_unit`: N on the paper's plant, V on the rig).
+    In the plant's input unit u (:attr:`Trajectory.input_unit`: N on the paper's plant, V on
+    the rig).
 
     The saturation fraction is the share of physics steps at which the command reached a
     limit (within ``tol``).

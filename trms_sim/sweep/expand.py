@@ -221,6 +221,43 @@ def _fixes_seed(overrides: Iterable[str]) -> bool:
     return any(o.partition("=")[0].strip() == "run.seed" for o in overrides)
 
 
+def _point_data(
+    src: str, cfg: SweepConfig, base: dict[str, Any], point: dict[str, Any], seed: int | None
+) -> dict[str, Any]:
+    """Return a base experiment's mapping at one sweep point (its controllers chosen).
+
+    ``seed``: the point's derived run seed, or None when the sweep fixes the seed.
+    """
+    keys = [v.key for v in cfg.sweep.vary]
+    data = base
+    for j, (key, value) in enumerate(point.items()):
+        if key != CONTROLLERS_KEY:
+            data = _override(data, key, value, f"{src}: sweep.vary[{j}].key")
+    wanted = point.get(CONTROLLERS_KEY, cfg.controllers)
+    if wanted is not None:
+        where = (
+            f"{src}: sweep.vary[{keys.index(CONTROLLERS_KEY)}].values"
+            if CONTROLLERS_KEY in point
+            else f"{src}: controllers"
+        )
+        data = dict(data, controllers=_select_controllers(data["controllers"], wanted, where))
+    if seed is not None:
+        data = dict(data, run=dict(data.get("run") or {}, seed=seed))
+    return data
+
+
+def _scales(spec: SweepSpec) -> dict[str, str]:
+    """Return each varied key's axis scale for the report: log, linear or category."""
+    scales = {}
+    for v in spec.vary:
+        numeric = v.values is None or all(
+            isinstance(plain_value(x), int | float) and not isinstance(x, bool) for x in v.values
+        )
+        logish = v.spacing == "log" or v.distribution == "log_uniform"
+        scales[v.key] = "log" if logish else ("linear" if numeric else "category")
+    return scales
+
+
 def load_sweep(path: str | Path, overrides: Sequence[str] = (), limit: int | None = None) -> Sweep:
     """Read, validate and expand a sweep file.
 
@@ -254,22 +291,7 @@ def load_sweep(path: str | Path, overrides: Sequence[str] = (), limit: int | Non
     for p, point in enumerate(points):
         seed = None if seed_fixed else derived_seed(spec.seed, p)
         for bpath, bname, base in bases:
-            data = base
-            for j, (key, value) in enumerate(point.items()):
-                if key != CONTROLLERS_KEY:
-                    data = _override(data, key, value, f"{src}: sweep.vary[{j}].key")
-            wanted = point.get(CONTROLLERS_KEY, cfg.controllers)
-            if wanted is not None:
-                where = (
-                    f"{src}: sweep.vary[{keys.index(CONTROLLERS_KEY)}].values"
-                    if CONTROLLERS_KEY in point
-                    else f"{src}: controllers"
-                )
-                data = dict(
-                    data, controllers=_select_controllers(data["controllers"], wanted, where)
-                )
-            if seed is not None:
-                data = dict(data, run=dict(data.get("run") or {}, seed=seed))
+            data = _point_data(src, cfg, base, point, seed)
             shown = ", ".join(f"{k}={cell_value(v)}" for k, v in point.items())
             exp = parse_experiment(data, f"{src} (base {bpath}; point {p}: {shown})")
             for cdata, cc in zip(data["controllers"], exp.controllers, strict=True):
@@ -291,20 +313,13 @@ def load_sweep(path: str | Path, overrides: Sequence[str] = (), limit: int | Non
                         base_dir=str(bpath.parent.resolve()),
                     )
                 )
-    scales = {}
-    for v in spec.vary:
-        numeric = v.values is None or all(
-            isinstance(plain_value(x), int | float) and not isinstance(x, bool) for x in v.values
-        )
-        logish = v.spacing == "log" or v.distribution == "log_uniform"
-        scales[v.key] = "log" if logish else ("linear" if numeric else "category")
     return Sweep(
         name=cfg.name or path.stem,
         path=path,
         config=cfg,
         runs=runs,
         keys=keys,
-        scales=scales,
+        scales=_scales(spec),
         n_points=len(points),
         n_total=n_total,
         source_text=path.read_text(),
