@@ -413,29 +413,28 @@ def test_no_module_but_the_plant_reads_a_plants_private_fields():
     assert not hits, hits
 
 
-# The functions over 80 lines that predate the rule (issue 24: 22 of them then); each is to be
-# split, and the list may only shrink.
+# The functions over 80 lines that predate the rule (issue 24: 22 of them then), each with why it
+# is still here; the list may only shrink: an entry that is no longer long must be removed.
 _LONG_OLD_FUNCTIONS = {
-    "trms_sim/cli/sweep.py:sweep",
-    "trms_sim/cli/tune.py:tune",
-    "trms_sim/figures/sweeps.py:report_plots",
-    "trms_sim/sweep/expand.py:load_sweep",
-    "trms_sim/tune/search.py:run_tune",
-    "trms_sim/tune/spec.py:load_tune",
-    "controllers/dob_mpc.py:dp_stage_gains",
-    "controllers/dob_mpc.py:__init__",
-    "controllers/eso.py:__init__",
-    "controllers/impc.py:condense",
-    "controllers/impc.py:__init__",
-    "controllers/lqi.py:__init__",
+    "trms_sim/cli/sweep.py:sweep": "the sweep command's options and their checks; to split",
+    "trms_sim/cli/tune.py:tune": "the tune command's options and their checks; to split",
+    "trms_sim/tune/search.py:run_tune": "the study's set-up, trial loop and outputs; to split",
+    "tools/reproduction/document.py:verdict_claim2": "one verdict's prose; to split",
+    "tools/reproduction/document.py:fair_study_section": "one section's prose; to split",
+    "tools/reproduction/document.py:_disagreement_weights": "one section's prose; to split",
+    "tools/reproduction/document.py:_disagreement_model": "one section's prose; to split",
+    "tools/reproduction/document.py:build_document": "the report's outline; to split",
 }
 
+_SCANNED = ("trms_sim", "controllers", "tools", "benchmarks")
 
-def test_no_function_of_the_package_is_over_80_lines_but_the_listed_old_ones():
+
+def _long_functions() -> tuple[set[str], int]:
+    """Return the functions over 80 lines in the scanned packages, and how many were scanned."""
     import ast
 
     long, scanned = set(), 0
-    for d in ("trms_sim", "controllers"):
+    for d in _SCANNED:
         for p in sorted((ROOT / d).rglob("*.py")):
             for node in ast.walk(ast.parse(p.read_text())):
                 if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
@@ -443,5 +442,18 @@ def test_no_function_of_the_package_is_over_80_lines_but_the_listed_old_ones():
                     assert node.end_lineno is not None
                     if node.end_lineno - node.lineno + 1 > 80:
                         long.add(f"{p.relative_to(ROOT)}:{node.name}")
-    assert scanned > 500, "the scan found too few functions to mean anything"
-    assert long <= _LONG_OLD_FUNCTIONS, f"new functions over 80 lines: {long - _LONG_OLD_FUNCTIONS}"
+    return long, scanned
+
+
+def test_no_function_of_the_package_is_over_80_lines_but_the_listed_old_ones():
+    long, scanned = _long_functions()
+    assert scanned > 1000, "the scan found too few functions to mean anything"
+    assert long <= set(_LONG_OLD_FUNCTIONS), (
+        f"new functions over 80 lines: {sorted(long - set(_LONG_OLD_FUNCTIONS))}"
+    )
+
+
+def test_the_list_of_old_long_functions_only_shrinks():
+    long, _ = _long_functions()
+    gone = sorted(set(_LONG_OLD_FUNCTIONS) - long)
+    assert not gone, f"split or removed, so take them off _LONG_OLD_FUNCTIONS: {gone}"
