@@ -550,32 +550,9 @@ def verdict_claim1(step: ScenarioResult) -> Verdict:
 
 def verdict_claim2(results: Mapping[str, ScenarioResult]) -> tuple[Verdict, str]:
     """Judge claim 2 on both paper scenarios (see :func:`claim2_outcome`); also a table."""
-    from tools.docgen import markdown_table
-
     paper = {stem: results[stem] for stem in PAPER_SCENARIOS}
     err, rms, joint = claim2_cases(paper)
     rel = _rel(err, rms)
-    rows = []
-    for stem in PAPER_SCENARIOS:
-        ds = results[stem].dstats["dob_mpc"]
-        for i in (1, 2):
-            s = ds[f"d{i}"]
-            rows.append(
-                [
-                    f"{stem} d{i}",
-                    _g(s["rms_d"]),
-                    _g(s["rmse"]),
-                    _g(s["rel"], "{:.3g}"),
-                    _g(s["rmse_excl"]),
-                    _g(s["rel_excl"], "{:.3g}"),
-                    _g(joint[f"{stem}/d{i}"], "{:.3g}"),
-                    _g(s["peak"]),
-                    _g(s["peak_excl"]),
-                    f"{s['lag_s'] * 1000:.0f}"
-                    + (" (search bound)" if s["lag_s"] >= MAX_LAG_S - 1e-9 else ""),
-                    _g(s["rmse_lagged"]),
-                ]
-            )
     outcome, ok = claim2_outcome(err, rms)
     passed = [k for k, v in ok.items() if v]
     failed = [k for k, v in ok.items() if not v]
@@ -601,12 +578,28 @@ def verdict_claim2(results: Mapping[str, ScenarioResult]) -> tuple[Verdict, str]
             "an estimate of d1 that is identically zero; the rule is per axis."
         )
     )
+    ev.extend(_claim2_context(results))
+    v = Verdict(
+        "2",
+        "The estimated disturbances are shown in Fig. 3, where the ESO successfully "
+        "reconstructs the lumped disturbance (and, Fig. 5, the DOB accurately reconstructs the "
+        "lumped disturbances).",
+        outcome,
+        f"RMSE(d̂_i − d_i) ≤ {D_REL_TOL:g} × RMS(d_i) on each axis of each scenario, transients "
+        "out.",
+        ev,
+    )
+    return v, _claim2_table(results, joint)
+
+
+def _claim2_context(results: Mapping[str, ScenarioResult]) -> list[str]:
+    """Return claim 2's evidence on the size of d1 against d2 and on the lag of d̂ behind d."""
     small = []
     for stem in PAPER_SCENARIOS:
         ds = results[stem].dstats["dob_mpc"]
         if ds["d2"]["rms_d"] > 0:
             small.append(f"{stem} d1 has RMS {ds['d1']['rms_d'] / ds['d2']['rms_d']:.2%} of d2's")
-    ev.append("Size of d1 against d2: " + "; ".join(small) + ".")
+    ev = ["Size of d1 against d2: " + "; ".join(small) + "."]
     lag_explains = []
     for stem in PAPER_SCENARIOS:
         ds = results[stem].dstats["dob_mpc"]
@@ -622,7 +615,35 @@ def verdict_claim2(results: Mapping[str, ScenarioResult]) -> tuple[Verdict, str]
             "Where the error is mostly a delay of d̂ behind d (a pure shift halves it or "
             "better): " + "; ".join(lag_explains) + "."
         )
-    table = markdown_table(
+    return ev
+
+
+def _claim2_table(results: Mapping[str, ScenarioResult], joint: Mapping[str, float]) -> str:
+    """Return claim 2's table: the DOB-MPC's d̂ errors per scenario and axis."""
+    from tools.docgen import markdown_table
+
+    rows = []
+    for stem in PAPER_SCENARIOS:
+        ds = results[stem].dstats["dob_mpc"]
+        for i in (1, 2):
+            s = ds[f"d{i}"]
+            rows.append(
+                [
+                    f"{stem} d{i}",
+                    _g(s["rms_d"]),
+                    _g(s["rmse"]),
+                    _g(s["rel"], "{:.3g}"),
+                    _g(s["rmse_excl"]),
+                    _g(s["rel_excl"], "{:.3g}"),
+                    _g(joint[f"{stem}/d{i}"], "{:.3g}"),
+                    _g(s["peak"]),
+                    _g(s["peak_excl"]),
+                    f"{s['lag_s'] * 1000:.0f}"
+                    + (" (search bound)" if s["lag_s"] >= MAX_LAG_S - 1e-9 else ""),
+                    _g(s["rmse_lagged"]),
+                ]
+            )
+    return markdown_table(
         [
             "case",
             "RMS d [rad/s²]",
@@ -638,17 +659,6 @@ def verdict_claim2(results: Mapping[str, ScenarioResult]) -> tuple[Verdict, str]
         ],
         rows,
     )
-    v = Verdict(
-        "2",
-        "The estimated disturbances are shown in Fig. 3, where the ESO successfully "
-        "reconstructs the lumped disturbance (and, Fig. 5, the DOB accurately reconstructs the "
-        "lumped disturbances).",
-        outcome,
-        f"RMSE(d̂_i − d_i) ≤ {D_REL_TOL:g} × RMS(d_i) on each axis of each scenario, transients "
-        "out.",
-        ev,
-    )
-    return v, table
 
 
 def verdict_claim3(circle: ScenarioResult) -> Verdict:
@@ -893,6 +903,57 @@ def fair_study_section(study: Mapping[str, Any]) -> str:
         _TUNE_HEAD,
         [_tune_row(name, tuned["tunes"][name], c, p) for (c, p), name in TUNES.items()],
     )
+    vrows = [
+        [_set_name(title, plant, form), *(j[k] for k in ("1", "2", "3"))]
+        for title, plant, j, form in study["judged_all"]
+    ]
+    verdicts = markdown_table(["weights", "claim 1", "claim 2", "claim 3"], vrows)
+    infeasible = [name for name in TUNES.values() if tuned["tunes"][name]["parameters"] is None]
+    rig = study.get("rig") or {}
+    out = [
+        *_fair_intro(tuned, matched, rig),
+        verdicts,
+        "",
+        "The tunes (trial run time: the summed wall-clock time of the trials' runs on the "
+        "machine that ran them, "
+        + ", ".join(
+            f"{n} {_g(tuned['tunes'][n].get('trials_wall_time_s', float('nan')), '{:.0f}')} s"
+            for n in TUNES.values()
+        )
+        + "); a diverged trial's objective is over truncated runs, so it enters neither the best "
+        "nor the median and is counted apart:",
+        "",
+        tune_table,
+        "",
+    ]
+    rig_tunes = [(c, rig[c]) for c in RIG_CONTROLLERS if c in rig and rig[c].record is not None]
+    if rig_tunes:
+        out += [
+            "The rig tunes of the plant-mode controllers, from their record:",
+            "",
+            markdown_table(
+                _TUNE_HEAD,
+                [_tune_row(str(w.tune), w.record or {}, c, "rig", True) for c, w in rig_tunes],
+            ),
+            "",
+        ]
+    if infeasible:
+        out += [
+            "No trial of "
+            + ", ".join(f"`{n}`" for n in infeasible)
+            + " was feasible, so there are no tuned weights to judge there: the verdict row "
+            "says so.",
+            "",
+        ]
+    out += ["The runs behind the verdicts (verdict windows as in the scenario table):", ""]
+    out += [_fair_runs_table(study)]
+    return "\n".join(out)
+
+
+def _fair_runs_table(study: Mapping[str, Any]) -> str:
+    """Return the table of the runs behind the fair comparison's verdicts."""
+    from tools.docgen import markdown_table
+
     mrows = []
     for title, plant, (step, circle), params, form in study["runs"]:
         labels = ["impc", "dob_mpc", *(["lqi"] if "lqi" in step.metrics else [])]
@@ -909,7 +970,7 @@ def fair_study_section(study: Mapping[str, Any]) -> str:
                     *row[2:],
                 ]
             )
-    metrics_table = markdown_table(
+    return markdown_table(
         [
             "weights",
             "run",
@@ -920,15 +981,16 @@ def fair_study_section(study: Mapping[str, Any]) -> str:
         ],
         mrows,
     )
-    vrows = [
-        [_set_name(title, plant, form), *(j[k] for k in ("1", "2", "3"))]
-        for title, plant, j, form in study["judged_all"]
-    ]
-    verdicts = markdown_table(["weights", "claim 1", "claim 2", "claim 3"], vrows)
+
+
+def _fair_intro(
+    tuned: Mapping[str, Any], matched: Mapping[str, Any], rig: Mapping[str, Any]
+) -> list[str]:
+    """Return the fair comparison's opening: how each set of weights was chosen."""
+    from tools.reproduction.study import RIG_CONTROLLERS
+
     tg, ach = matched["target"], matched["achieved"]
-    infeasible = [name for name in TUNES.values() if tuned["tunes"][name]["parameters"] is None]
-    rig = study.get("rig") or {}
-    out = [
+    return [
         "## The fair comparison: the same claims at other weights",
         "",
         "The paper's weights do not make equally fast loops (disagreement 1 below), so each "
@@ -964,42 +1026,7 @@ def fair_study_section(study: Mapping[str, Any]) -> str:
         "",
         "Verdicts, by the rules above:",
         "",
-        verdicts,
-        "",
-        "The tunes (trial run time: the summed wall-clock time of the trials' runs on the "
-        "machine that ran them, "
-        + ", ".join(
-            f"{n} {_g(tuned['tunes'][n].get('trials_wall_time_s', float('nan')), '{:.0f}')} s"
-            for n in TUNES.values()
-        )
-        + "); a diverged trial's objective is over truncated runs, so it enters neither the best "
-        "nor the median and is counted apart:",
-        "",
-        tune_table,
-        "",
     ]
-    rig_tunes = [(c, rig[c]) for c in RIG_CONTROLLERS if c in rig and rig[c].record is not None]
-    if rig_tunes:
-        out += [
-            "The rig tunes of the plant-mode controllers, from their record:",
-            "",
-            markdown_table(
-                _TUNE_HEAD,
-                [_tune_row(str(w.tune), w.record or {}, c, "rig", True) for c, w in rig_tunes],
-            ),
-            "",
-        ]
-    if infeasible:
-        out += [
-            "No trial of "
-            + ", ".join(f"`{n}`" for n in infeasible)
-            + " was feasible, so there are no tuned weights to judge there: the verdict row "
-            "says so.",
-            "",
-        ]
-    out += ["The runs behind the verdicts (verdict windows as in the scenario table):", ""]
-    out += [metrics_table]
-    return "\n".join(out)
 
 
 def _rig_figures(study: Mapping[str, Any], figs: Figures, fig: Callable[[str, str], str]) -> str:
@@ -1043,7 +1070,6 @@ def _slowest(ps: Sequence[complex]) -> float:
 
 
 def _disagreement_weights(step: ScenarioResult) -> str:
-    from tools.docgen import markdown_table
     from trms_sim.controller import make
     from trms_sim.model import nominal_model
     from trms_sim.params import TABLE1
@@ -1051,52 +1077,9 @@ def _disagreement_weights(step: ScenarioResult) -> str:
     nom = nominal_model(TABLE1)
     pi = impc_closed_loop_poles(make("impc", nom, {}), nom)
     pd = dob_mpc_closed_loop_poles(make("dob_mpc", nom, {}), nom)
-    rows = [
-        [
-            f"axis {a} (x{a}, u{a})",
-            _poles(pi[a]),
-            _poles(pd[a]),
-            f"{_slowest(pi[a]):.2f}",
-            f"{_slowest(pd[a]):.2f}",
-        ]
-        for a in (1, 2)
-    ]
-    poles = markdown_table(
-        [
-            "axis",
-            "IMPC loop poles [rad/s]",
-            "DOB-MPC G − H K_x poles [rad/s]",
-            "IMPC slowest \\|Re s\\|",
-            "DOB-MPC slowest \\|Re s\\|",
-        ],
-        rows,
-    )
+    poles = _poles_table(pi, pd)
     mi, md = step.metrics["impc"], step.metrics["dob_mpc"]
-    meas = markdown_table(
-        ["step scenario, measured", "IMPC", "DOB-MPC"],
-        [
-            [
-                "settling 2 % x1, worst step [s]",
-                _g(mi["settling_time_2pct_s"]["x1"], "{:.3g}"),
-                _g(md["settling_time_2pct_s"]["x1"], "{:.3g}"),
-            ],
-            [
-                "settling 2 % x2, worst step [s]",
-                _g(mi["settling_time_2pct_s"]["x2"], "{:.3g}"),
-                _g(md["settling_time_2pct_s"]["x2"], "{:.3g}"),
-            ],
-            [
-                "control energy u1 [N²·s]",
-                _g(mi["control_energy"]["u1"]),
-                _g(md["control_energy"]["u1"]),
-            ],
-            [
-                "saturated u1 [% of steps]",
-                _pct(mi["saturation_fraction"]["u1"]),
-                _pct(md["saturation_fraction"]["u1"]),
-            ],
-        ],
-    )
+    meas = _step_measured_table(mi, md)
     r1 = _slowest(pi[1]) / _slowest(pd[1])
     r2 = _slowest(pi[2]) / _slowest(pd[2])
     s_i, s_d = mi["settling_time_2pct_s"]["x1"], md["settling_time_2pct_s"]["x1"]
@@ -1130,73 +1113,19 @@ def _disagreement_weights(step: ScenarioResult) -> str:
 
 
 def _disagreement_model(step: ScenarioResult) -> str:
-    from tools.docgen import markdown_table
-    from trms_sim.figures.runs import display_name
     from trms_sim.model import OPERATING_POINT, nominal_model
     from trms_sim.plant import Plant
 
     nom = nominal_model()
     plant = Plant()
     A, B = plant.linearize(OPERATING_POINT, np.zeros(2))
-    rows = [
-        ["A[4,2] = ∂ẋ4/∂x2 [1/s²]", f"{nom.A[3, 1]:.5g}", f"{A[3, 1]:.5g}"],
-        ["A[3,3] [1/s]", f"{nom.A[2, 2]:.5g}", f"{A[2, 2]:.5g}"],
-        ["A[4,4] [1/s]", f"{nom.A[3, 3]:.5g}", f"{A[3, 3]:.5g}"],
-        ["B[3,1] [rad/(s²·N)]", f"{nom.B[2, 0]:.5g}", f"{B[2, 0]:.5g}"],
-        ["B[4,2] [rad/(s²·N)]", f"{nom.B[3, 1]:.5g}", f"{B[3, 1]:.5g}"],
-    ]
-    tr = step.traj("impc")
-    setpoints = sorted({float(v) for v in np.unique(tr.r[:, 1])})
-    wrong_sign = []
-    for x2 in setpoints:
-        As, _ = plant.linearize([OPERATING_POINT[0], x2, 0.0, 0.0], np.zeros(2))
-        if As[3, 1] * nom.A[3, 1] < -1e-12:
-            wrong_sign.append(x2)
-        rows.append(
-            [f"∂ẋ4/∂x2 at the setpoint x2 = {x2:.4g} rad", f"{nom.A[3, 1]:.5g}", f"{As[3, 1]:.5g}"]
-        )
-    jac = markdown_table(
-        ["entry", "paper nominal (eq. 3)", "MuJoCo plant (`Plant.linearize`)"], rows
-    )
+    setpoints = sorted({float(v) for v in np.unique(step.traj("impc").r[:, 1])})
+    jac, wrong_sign = _jacobian_table(nom, plant, A, B, setpoints)
     dtrue = step.traj("dob_mpc").d_true
     ratio = nom.A[3, 1] / A[3, 1]
     seg_i = segment_stats(step.traj("impc"), 1)
     seg_d = segment_stats(step.traj("dob_mpc"), 1)
-    seg_rows = []
-    for si, sd in zip(seg_i, seg_d, strict=True):
-        seg_rows.append(
-            [
-                f"{si['t_s']:g}",
-                f"{si['level']:.4g}",
-                f"{abs(si['level'] - OPERATING_POINT[1]):.3f}",
-                f"{si['step']:.4g}",
-                _g(si["iae_per_rad"]),
-                _g(sd["iae_per_rad"]),
-                f"{si['overshoot']:.3g}",
-                f"{sd['overshoot']:.3g}",
-                _settled(si["settled_error"]),
-                _settled(sd["settled_error"]),
-                f"{si['saturated_ms']:.0f}",
-                f"{sd['saturated_ms']:.0f}",
-            ]
-        )
-    seg = markdown_table(
-        [
-            "x2 segment from [s]",
-            "r2 [rad]",
-            "\\|r2 − π/16\\| [rad]",
-            "step [rad]",
-            f"IAE/\\|step\\| {display_name('impc')} [s]",
-            f"IAE/\\|step\\| {display_name('dob_mpc')} [s]",
-            "overshoot IMPC [%]",
-            "overshoot DOB-MPC [%]",
-            "settled r − x IMPC [rad]",
-            "settled r − x DOB-MPC [rad]",
-            "u2 at a limit IMPC [ms]",
-            "u2 at a limit DOB-MPC [ms]",
-        ],
-        seg_rows,
-    )
+    seg = _segment_table(seg_i, seg_d)
     near = min(range(len(seg_i)), key=lambda k: abs(seg_i[k]["level"] - OPERATING_POINT[1]))
     far = max(range(len(seg_i)), key=lambda k: abs(seg_i[k]["level"] - OPERATING_POINT[1]))
     return "\n\n".join(
@@ -1232,6 +1161,138 @@ def _disagreement_model(step: ScenarioResult) -> str:
             "its largest settled error over the segments is "
             f"{_settled(max(abs(s['settled_error']) for s in seg_i))} rad.",
         ]
+    )
+
+
+def _poles_table(pi: Mapping[int, Sequence[complex]], pd: Mapping[int, Sequence[complex]]) -> str:
+    """Return the table of both loops' poles per axis (IMPC ``pi``, DOB-MPC ``pd``)."""
+    from tools.docgen import markdown_table
+
+    rows = [
+        [
+            f"axis {a} (x{a}, u{a})",
+            _poles(pi[a]),
+            _poles(pd[a]),
+            f"{_slowest(pi[a]):.2f}",
+            f"{_slowest(pd[a]):.2f}",
+        ]
+        for a in (1, 2)
+    ]
+    poles = markdown_table(
+        [
+            "axis",
+            "IMPC loop poles [rad/s]",
+            "DOB-MPC G − H K_x poles [rad/s]",
+            "IMPC slowest \\|Re s\\|",
+            "DOB-MPC slowest \\|Re s\\|",
+        ],
+        rows,
+    )
+    return poles
+
+
+def _step_measured_table(mi: Mapping[str, Any], md: Mapping[str, Any]) -> str:
+    """Return the step scenario's measured speed and effort, IMPC ``mi`` and DOB-MPC ``md``."""
+    from tools.docgen import markdown_table
+
+    return markdown_table(
+        ["step scenario, measured", "IMPC", "DOB-MPC"],
+        [
+            [
+                "settling 2 % x1, worst step [s]",
+                _g(mi["settling_time_2pct_s"]["x1"], "{:.3g}"),
+                _g(md["settling_time_2pct_s"]["x1"], "{:.3g}"),
+            ],
+            [
+                "settling 2 % x2, worst step [s]",
+                _g(mi["settling_time_2pct_s"]["x2"], "{:.3g}"),
+                _g(md["settling_time_2pct_s"]["x2"], "{:.3g}"),
+            ],
+            [
+                "control energy u1 [N²·s]",
+                _g(mi["control_energy"]["u1"]),
+                _g(md["control_energy"]["u1"]),
+            ],
+            [
+                "saturated u1 [% of steps]",
+                _pct(mi["saturation_fraction"]["u1"]),
+                _pct(md["saturation_fraction"]["u1"]),
+            ],
+        ],
+    )
+
+
+def _jacobian_table(
+    nom: Any, plant: Any, A: np.ndarray, B: np.ndarray, setpoints: Sequence[float]
+) -> tuple[str, list[float]]:
+    """Return the table of eq. (3)'s A, B against the plant's Jacobian A, B at x_d and more.
+
+    Also the setpoints x2 [rad] where ∂ẋ4/∂x2 has the opposite sign to eq. (3)'s.
+    """
+    from tools.docgen import markdown_table
+    from trms_sim.model import OPERATING_POINT
+
+    rows = [
+        ["A[4,2] = ∂ẋ4/∂x2 [1/s²]", f"{nom.A[3, 1]:.5g}", f"{A[3, 1]:.5g}"],
+        ["A[3,3] [1/s]", f"{nom.A[2, 2]:.5g}", f"{A[2, 2]:.5g}"],
+        ["A[4,4] [1/s]", f"{nom.A[3, 3]:.5g}", f"{A[3, 3]:.5g}"],
+        ["B[3,1] [rad/(s²·N)]", f"{nom.B[2, 0]:.5g}", f"{B[2, 0]:.5g}"],
+        ["B[4,2] [rad/(s²·N)]", f"{nom.B[3, 1]:.5g}", f"{B[3, 1]:.5g}"],
+    ]
+    wrong_sign = []
+    for x2 in setpoints:
+        As, _ = plant.linearize([OPERATING_POINT[0], x2, 0.0, 0.0], np.zeros(2))
+        if As[3, 1] * nom.A[3, 1] < -1e-12:
+            wrong_sign.append(x2)
+        rows.append(
+            [f"∂ẋ4/∂x2 at the setpoint x2 = {x2:.4g} rad", f"{nom.A[3, 1]:.5g}", f"{As[3, 1]:.5g}"]
+        )
+    jac = markdown_table(
+        ["entry", "paper nominal (eq. 3)", "MuJoCo plant (`Plant.linearize`)"], rows
+    )
+    return jac, wrong_sign
+
+
+def _segment_table(seg_i: Sequence[Mapping[str, Any]], seg_d: Sequence[Mapping[str, Any]]) -> str:
+    """Return the table of the x2 step segments, IMPC ``seg_i`` beside DOB-MPC ``seg_d``."""
+    from tools.docgen import markdown_table
+    from trms_sim.figures.runs import display_name
+    from trms_sim.model import OPERATING_POINT
+
+    seg_rows = []
+    for si, sd in zip(seg_i, seg_d, strict=True):
+        seg_rows.append(
+            [
+                f"{si['t_s']:g}",
+                f"{si['level']:.4g}",
+                f"{abs(si['level'] - OPERATING_POINT[1]):.3f}",
+                f"{si['step']:.4g}",
+                _g(si["iae_per_rad"]),
+                _g(sd["iae_per_rad"]),
+                f"{si['overshoot']:.3g}",
+                f"{sd['overshoot']:.3g}",
+                _settled(si["settled_error"]),
+                _settled(sd["settled_error"]),
+                f"{si['saturated_ms']:.0f}",
+                f"{sd['saturated_ms']:.0f}",
+            ]
+        )
+    return markdown_table(
+        [
+            "x2 segment from [s]",
+            "r2 [rad]",
+            "\\|r2 − π/16\\| [rad]",
+            "step [rad]",
+            f"IAE/\\|step\\| {display_name('impc')} [s]",
+            f"IAE/\\|step\\| {display_name('dob_mpc')} [s]",
+            "overshoot IMPC [%]",
+            "overshoot DOB-MPC [%]",
+            "settled r − x IMPC [rad]",
+            "settled r − x DOB-MPC [rad]",
+            "u2 at a limit IMPC [ms]",
+            "u2 at a limit DOB-MPC [ms]",
+        ],
+        seg_rows,
     )
 
 
