@@ -419,11 +419,6 @@ _LONG_OLD_FUNCTIONS = {
     "trms_sim/cli/sweep.py:sweep": "the sweep command's options and their checks; to split",
     "trms_sim/cli/tune.py:tune": "the tune command's options and their checks; to split",
     "trms_sim/tune/search.py:run_tune": "the study's set-up, trial loop and outputs; to split",
-    "tools/reproduction/document.py:verdict_claim2": "one verdict's prose; to split",
-    "tools/reproduction/document.py:fair_study_section": "one section's prose; to split",
-    "tools/reproduction/document.py:_disagreement_weights": "one section's prose; to split",
-    "tools/reproduction/document.py:_disagreement_model": "one section's prose; to split",
-    "tools/reproduction/document.py:build_document": "the report's outline; to split",
 }
 
 _SCANNED = ("trms_sim", "controllers", "tools", "benchmarks")

@@ -1623,21 +1623,10 @@ def build_document(
         runs_dir: the runs folder (named in the page).
         study: the fair study's results (:func:`run_study`); None leaves its section out.
     """
+    import functools
     import os
 
-    md_dir = doc_path.parent
-
-    def fig(name: str, caption: str) -> str:
-        pngs = figs.paths[name]
-        imgs = "\n\n".join(
-            f"![{p.stem}]({Path(os.path.relpath(p, md_dir)).as_posix()})" for p in pngs
-        )
-        svgs = ", ".join(
-            f"[{p.stem}.svg]({Path(os.path.relpath(p.with_suffix('.svg'), md_dir)).as_posix()})"
-            for p in pngs
-        )
-        return f"{imgs}\n\n*{caption}* (vector: {svgs})"
-
+    fig = functools.partial(_figure_block, figs, doc_path.parent)
     step, circle = results["paper_step"], results["paper_circle"]
     v1 = verdict_claim1(step)
     v2, d_table = verdict_claim2(results)
@@ -1656,23 +1645,8 @@ def build_document(
         ),
         "controller_setup": _controller_setup(),
         "rules_text": _rules_text(),
-        "fig_paper_step_tracking": fig(
-            "paper_step_tracking", "Fig. 2 equivalent: x1 with r1, u1, x2 with r2, u2."
-        ),
-        "fig_paper_step_disturbance": fig(
-            "paper_step_disturbance", "Fig. 3 equivalent: true and estimated d1, d2."
-        ),
-        "fig_paper_step_disturbance_zoom": fig(
-            "paper_step_disturbance_zoom",
-            "Zoom on the x2 step farthest from x_d: the lag of d̂ behind d.",
-        ),
+        **_paper_figures(fig),
         "metrics_paper_step": _metrics_table(step, CONTROLLERS),
-        "fig_paper_circle_tracking": fig(
-            "paper_circle_tracking", "Fig. 4 equivalent: x1 with r1, u1, x2 with r2, u2."
-        ),
-        "fig_paper_circle_disturbance": fig(
-            "paper_circle_disturbance", "Fig. 5 equivalent: true and estimated d1, d2."
-        ),
         "metrics_paper_circle": _metrics_table(circle, CONTROLLERS),
         "exclude_ms": f"{EXCLUDE_AFTER_JUMP_S * 1000:g}",
         "max_lag_ms": f"{MAX_LAG_S * 1000:g}",
@@ -1689,9 +1663,6 @@ def build_document(
         "sweep_summary": _sweep_summary(sweeps, results),
         "beyond_scenarios": _beyond_sections(results, fig),
         "sweep_bandwidths": ", ".join(f"{w:g}" for w in SWEEP_BANDWIDTHS_RAD_S),
-        "fig_wo_sweep": fig(
-            "wo_sweep", "Tracking RMSE and relative d error against w_o (IMPC dotted)."
-        ),
         "sweep_tables": "\n\n".join(
             f"`{stem}`:\n\n{_sweep_table(sr, results[stem])}" for stem, sr in sweeps.items()
         ),
@@ -1701,6 +1672,47 @@ def build_document(
     # An empty section leaves a run of blank lines: collapse them, as the page never has two.
     text = re.sub(r"\n{3,}", "\n\n", text)
     return text.rstrip() + "\n"
+
+
+def _figure_block(figs: Figures, md_dir: Path, name: str, caption: str) -> str:
+    """Return the Markdown of figure ``name``: its PNGs, the caption, links to the SVGs.
+
+    Links are relative to ``md_dir``, the folder of the page.
+    """
+    import os
+
+    pngs = figs.paths[name]
+    imgs = "\n\n".join(f"![{p.stem}]({Path(os.path.relpath(p, md_dir)).as_posix()})" for p in pngs)
+    svgs = ", ".join(
+        f"[{p.stem}.svg]({Path(os.path.relpath(p.with_suffix('.svg'), md_dir)).as_posix()})"
+        for p in pngs
+    )
+    return f"{imgs}\n\n*{caption}* (vector: {svgs})"
+
+
+def _paper_figures(fig: Callable[[str, str], str]) -> dict[str, str]:
+    """Return the template's values of the paper's figures and of the w_o sweep's."""
+    return {
+        "fig_paper_step_tracking": fig(
+            "paper_step_tracking", "Fig. 2 equivalent: x1 with r1, u1, x2 with r2, u2."
+        ),
+        "fig_paper_step_disturbance": fig(
+            "paper_step_disturbance", "Fig. 3 equivalent: true and estimated d1, d2."
+        ),
+        "fig_paper_step_disturbance_zoom": fig(
+            "paper_step_disturbance_zoom",
+            "Zoom on the x2 step farthest from x_d: the lag of d̂ behind d.",
+        ),
+        "fig_paper_circle_tracking": fig(
+            "paper_circle_tracking", "Fig. 4 equivalent: x1 with r1, u1, x2 with r2, u2."
+        ),
+        "fig_paper_circle_disturbance": fig(
+            "paper_circle_disturbance", "Fig. 5 equivalent: true and estimated d1, d2."
+        ),
+        "fig_wo_sweep": fig(
+            "wo_sweep", "Tracking RMSE and relative d error against w_o (IMPC dotted)."
+        ),
+    }
 
 
 def run_study(
