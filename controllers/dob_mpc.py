@@ -1057,6 +1057,9 @@ class DOBMPCBatch(ControllerBatch):
         self._out = np.zeros((self.K, len(o.fused_output)))
         self._uu = np.zeros((self.K, o.m))
         self._stepped = False
+        # The cost's vector [x̂; d̂; r] per row, refilled in place at each record.
+        self._w = np.zeros((self.K, self._nz + len(o.buffer[o.slice_aux])))
+        self._tel_cols = _telemetry_columns(self.telemetry_fields, self._n, self._nz)
 
     def reset(self, Y0: np.ndarray) -> None:
         """Reset every member with row i of ``Y0`` (K, 6) and take over their estimates.
@@ -1087,6 +1090,32 @@ class DOBMPCBatch(ControllerBatch):
         self._uu = uu
         self._stepped = True
         return u
+
+    def record_telemetry(self, out: np.ndarray) -> None:
+        """Write :meth:`telemetry_batch`'s values into ``out`` (K, F), a few slices per call.
+
+        The per-instant record of a lockstep run: whole column blocks written in place
+        instead of one new array per name (the values are the same floats).
+        """
+        cols = self._tel_cols
+        if cols is None:  # another field layout: the generic path
+            super().record_telemetry(out)
+            return
+        c_z, c_uu, c_sat, c_inn, c_cost = cols
+        nz, p = self._nz, self._p
+        v = self._used()
+        uu = self._uu
+        out[:, c_z] = v
+        out[:, c_uu] = uu
+        np.any(uu != self._W[:, self._su], axis=1, out=out[:, c_sat])
+        out[:, c_inn] = self._out[:, nz : nz + p]
+        if self._stepped:
+            w = self._w
+            w[:, :nz] = v
+            w[:, nz:] = self._W[:, self._saux]
+            out[:, c_cost] = batch_dot(self._cost.apply_left(w), w)
+        else:
+            out[:, c_cost] = np.nan
 
     def _used(self) -> np.ndarray:
         if self._current:
@@ -1128,3 +1157,26 @@ class DOBMPCBatch(ControllerBatch):
     def d_hat_batch(self) -> np.ndarray:
         """The disturbance estimates the last step's law used, (K, 2) [rad/s²]."""
         return self._used()[:, self._n :].copy()
+
+
+def _telemetry_columns(
+    fields: Sequence[TelemetryField], n: int, nz: int
+) -> tuple[slice, slice, int, slice, int] | None:
+    """Return where :class:`DOBMPCBatch`'s values sit in a record row, or None.
+
+    (x̂, d̂), (u_unsat), saturated, the innovations and the cost, as column slices of the
+    declared fields; None when they are not laid out as :data:`TELEMETRY_FIELDS` lays them.
+    """
+    names = [f.name for f in fields]
+    z = [f"x_hat/x{i + 1}" for i in range(n)] + [f"d_hat/d{i + 1}" for i in range(nz - n)]
+    blocks = (z, ["u_unsat/u1", "u_unsat/u2"], ["saturated"],
+              ["observer/innovation_1", "observer/innovation_2"], ["cost"])  # fmt: skip
+    if sorted(names) != sorted(k for b in blocks for k in b):
+        return None
+    spans = []
+    for b in blocks:
+        c0 = names.index(b[0])
+        if names[c0 : c0 + len(b)] != b:
+            return None
+        spans.append(slice(c0, c0 + len(b)))
+    return spans[0], spans[1], spans[2].start, spans[3], spans[4].start
