@@ -315,6 +315,8 @@ class _Lockstep:
         self._abs = np.empty((K, 4))
         self._ok = np.empty((K, 4), dtype=bool)
         self.j = 0
+        # Once per run: a runtime-checkable Protocol's isinstance costs ~0.5 ms a call.
+        self.planner = isinstance(batch.members[0], Predictive)
 
     def _histories(self, n: int, m: int, K: int, nv: int) -> None:
         """Allocate the run's records, time-major: a step writes one contiguous row of K.
@@ -368,9 +370,12 @@ class _Lockstep:
 
     def instant(self, k: int) -> None:
         """Control instant k: divergence, measurement, the controllers, their records."""
-        mem, batch, Y, j = self.mem, self.batch, self.Y, self.j
+        mem, batch, j = self.mem, self.batch, self.j
         self._runaway(k, j)
-        if k > 0:
+        Y = self.YH[j]  # the measurement is built in its record row (no copy afterwards)
+        if k == 0:
+            Y[...] = self.Y
+        else:
             Y[:, :4] = self.X[k]
             Y[:, 4:6] = self.thrust_last
             for i in self.noisy:
@@ -381,7 +386,6 @@ class _Lockstep:
         ct = (time.perf_counter() - t0) / max(1, mem.nrunning)
         if np.count_nonzero(batch.active) != mem.nrunning or not np.isfinite(U).all():
             self._failed(k, U)
-        self.YH[j] = Y
         self.CT[j] = ct
         self._record(j)
         self.j = j + 1
@@ -419,9 +423,11 @@ class _Lockstep:
     def advance(self, k: int, steps: int) -> None:
         """Step all K plants from step k for ``steps`` steps under the held inputs."""
         phys, mem = self.phys, self.mem
-        u = np.minimum(np.maximum(self.U, self.lo), self.hi)
+        u = self.UA[k]  # the clipped input, made in its record row
+        np.minimum(np.maximum(self.U, self.lo, out=u), self.hi, out=u)
         self.UCMD[k : k + steps] = self.U
-        self.UA[k : k + steps] = u
+        if steps > 1:
+            self.UA[k + 1 : k + steps] = u
         tau = None if self.TAU is None else self.TAU[k : k + steps]
         if steps == 1:
             phys.ctrl[:, self.c_ctrl] = u
@@ -433,7 +439,7 @@ class _Lockstep:
             self.TH[k] = phys.sens[:, self.c_thrust]
         else:
             self._roll(k, steps, u, tau)
-        if phys.bad.any():  # MuJoCo found a simulation unstable: that member ends
+        if np.count_nonzero(phys.bad):  # MuJoCo found a simulation unstable: that member ends
             why = "MuJoCo reported an unstable simulation"
             for i in np.flatnonzero(mem.running & phys.bad.any(axis=1)).tolist():
                 mem.end(i, k, self.j, f"t = {self.t_list[k]:.3f} s: {why}")
@@ -474,7 +480,8 @@ class _Lockstep:
             }  # fmt: skip
             for i in range(i0, i1):
                 meta = metas[i] if metas is not None else {}
-                out.append(_member(i, self, meta, {k: _row(a, i - i0) for k, a in block.items()}))
+                rows = {k: _row(a, i - i0, k not in _RECOPIED) for k, a in block.items()}
+                out.append(_member(i, self, meta, rows))
         return out
 
 
@@ -482,9 +489,18 @@ _BLOCK = 64
 """Members per block when the histories are turned member-major (64 rows of a record)."""
 
 
-def _row(a: np.ndarray | None, b: int) -> np.ndarray | None:
-    """Row b of a block, a copy: a trajectory kept must not hold its block alive."""
-    return None if a is None else a[b].copy()
+_RECOPIED = frozenset({"X", "TAU", "TEL"})
+"""The records :func:`_member` copies out of its rows itself (a first copy would be waste)."""
+
+
+def _row(a: np.ndarray | None, b: int, copy: bool = True) -> np.ndarray | None:
+    """Row b of a block: a copy, since a trajectory kept must not hold its block alive.
+
+    ``copy=False`` for the records :func:`_member` copies out again (a view of the block).
+    """
+    if a is None:
+        return None
+    return a[b].copy() if copy else a[b]
 
 
 def _member(
@@ -505,9 +521,8 @@ def _member(
     )
     tel_rows = cast(np.ndarray, h["TEL"])
     tel = {k: tel_rows[:, f].copy() for f, k in enumerate(run.tel_names)}
-    planner = isinstance(batch.members[0], Predictive)
     cost = None
-    if planner:  # as the loop: the cost a controller declares as telemetry, else NaN
+    if run.planner:  # as the loop: the cost a controller declares as telemetry, else NaN
         cost = tel["cost"].copy() if "cost" in tel else np.full(m, np.nan)
     traj = Trajectory(
         t=np.arange(n) * run.dt,
