@@ -1027,6 +1027,13 @@ _FINITE_SQUARES = 1e150
 """Entries below this in magnitude have finite squares and sums of a few dozen squares."""
 
 
+def _as_span(cols: list[int]) -> slice | list[int]:
+    """Return ``cols`` as a slice when they are consecutive, else as they are."""
+    if cols and cols == list(range(cols[0], cols[0] + len(cols))):
+        return slice(cols[0], cols[0] + len(cols))
+    return cols
+
+
 class IMPCBatch(ControllerBatch):
     """K IMPCs stepped together: θ, the unconstrained optimum and its bound test on K rows.
 
@@ -1075,6 +1082,9 @@ class IMPCBatch(ControllerBatch):
         self._tel_const_values = np.array([float(int(QPStatus.UNCONSTRAINED)), 0.0, 0.0, 1.0])
         self._tel_fallbacks = names.index("solver/fallbacks")
         self._tel_cost = names.index("cost")
+        # As slices where the columns run in order: a view, not numpy's fancy indexing.
+        self._tel_x_cols = _as_span(self._tel_x)
+        self._tel_const_cols = _as_span(self._tel_const)
         # A member given for several rows: each row that needs its own QPs gets its own copy
         # (built on first need), whose solver keeps that row's warm starts.
         ids = [id(c) for c in members]
@@ -1108,7 +1118,9 @@ class IMPCBatch(ControllerBatch):
         self._z = np.zeros((K, self._K_theta.matrix.shape[-2]))
         self._stale = np.zeros(K, dtype=bool)  # the member's solver missed shortcut steps
         self._solved = np.zeros(K, dtype=bool)  # the last step ran in the member itself
+        self._any_solved = False  # any row of the last step ran in its member
         self._all_prev = False  # every row has a previous state (Δx is X − x_prev)
+        self._all_plan = False  # every row has a plan (its cost is defined)
 
     def step_batch(self, t: float, Y: np.ndarray, R: np.ndarray) -> np.ndarray:
         """Return the K inputs (K, 2) [N]; QPs only for members whose U* leaves the bounds.
@@ -1180,8 +1192,11 @@ class IMPCBatch(ControllerBatch):
             self._have_prev[:] = True
             self._all_prev = True
         self._have_plan[:] = True
+        self._all_plan = True
         self._stale[:] = True
-        self._solved[:] = False
+        if self._any_solved:
+            self._solved[:] = False
+            self._any_solved = False
 
     def _keep_some(
         self, t: float, Y: np.ndarray, R: np.ndarray, th: np.ndarray, X: np.ndarray, Z: np.ndarray
@@ -1198,9 +1213,11 @@ class IMPCBatch(ControllerBatch):
         self._have_plan |= inside
         self._stale |= inside
         self._solved = ~inside & self.active
+        self._any_solved = bool(self._solved.any())
         for i in np.flatnonzero(self._solved).tolist():
             self._solve_alone(i, t, Y[i], R[i])
         self._all_prev = bool(self._have_prev.all())
+        self._all_plan = bool(self._have_plan.all())
 
     def _solve_alone(self, i: int, t: float, y: np.ndarray, r: np.ndarray) -> None:
         """Run member i's own law (its QPs, or its rejection of bad data) from the batch's state."""
@@ -1237,27 +1254,30 @@ class IMPCBatch(ControllerBatch):
         θᵀ W θ as (θ W) · θ, the member's own products (NaN before a plan); a row solved in
         its member: the member's own telemetry; a retired row: NaN.
         """
-        out[:, self._tel_x] = self._x_prev[:, :4]
-        out[:, self._tel_const] = self._tel_const_values
+        out[:, self._tel_x_cols] = self._x_prev[:, :4]
+        out[:, self._tel_const_cols] = self._tel_const_values
         out[:, self._tel_fallbacks] = self._fallbacks
         th = self._theta
         cost = batch_dot(self._W_theta.apply_left(th), th)
-        if not self._have_plan.all():
+        if not self._all_plan:
             cost = np.where(self._have_plan, cost, np.nan)
         out[:, self._tel_cost] = cost
         fields = self.telemetry_fields
-        for i in np.flatnonzero(self._solved & self.active).tolist():
-            tel = self.member(i).telemetry()
-            out[i] = [tel[f.name] for f in fields]
-        if self.nactive < self.K:
+        all_active = bool(self.active.all())
+        if self._any_solved:  # the common instant has none: no per-row pass
+            for i in np.flatnonzero(self._solved & self.active).tolist():
+                tel = self.member(i).telemetry()
+                out[i] = [tel[f.name] for f in fields]
+        if not all_active:
             out[~self.active] = np.nan
 
     @property
     def x_hat_batch(self) -> np.ndarray:
         """The states the last step used, (K, 4) [rad, rad/s] (NaN after a rejected step)."""
         X = self._x_prev[:, :4].copy()
-        for i in np.flatnonzero(self._solved & self.active).tolist():
-            X[i] = self.member(i).x_hat[:4]
+        if self._any_solved:
+            for i in np.flatnonzero(self._solved & self.active).tolist():
+                X[i] = self.member(i).x_hat[:4]
         return X
 
     @property
