@@ -161,6 +161,7 @@ def run_batch(
     limits: DivergenceLimits | None = None,
     metas: Sequence[dict[str, object]] | None = None,
     pool: LockstepPool | None = None,
+    nthread: int | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> BatchResult:
     """Run K closed loops in lockstep for ``duration_s``; member i as ``run_closed_loop`` would.
@@ -177,6 +178,9 @@ def run_batch(
         metas: per member, the provenance stored in its trajectory.
         pool: a :class:`LockstepPool` to reuse (one is made and closed otherwise); the
             batch steps on its number of threads.
+        nthread: without a pool, the threads the batch steps on, counting the caller's (1:
+            the calling thread only, as in a Dask task); None: every core this process may
+            use. Give it wherever other batches or workers share the cores.
         progress: called as progress(steps_done, steps_total).
 
     Returns:
@@ -197,7 +201,10 @@ def run_batch(
     )
     if batch.K != len(plants) or len(references) != len(plants):
         raise ValueError(f"{len(plants)} plants need as many controllers and references")
-    nthread = len(os.sched_getaffinity(0)) if pool is None else pool.nthread
+    if pool is not None:
+        nthread = pool.nthread
+    elif nthread is None:
+        nthread = len(os.sched_getaffinity(0))
     run = _Lockstep(plants, batch, references, duration_s, period, limits, nthread)
     run.start(x0, seeds)
     k = 0

@@ -15,8 +15,9 @@ Modules, in import order: :mod:`~trms_sim.sweep.spec` (the file's schema),
 :mod:`~trms_sim.sweep.expand` (values and runs), :mod:`~trms_sim.sweep.records` (one run: the
 task and its record file, shared with ``trms tune``), :mod:`~trms_sim.sweep.batches` (runs
 grouped into lockstep batches, a batch as one task), :mod:`~trms_sim.sweep.results` (the
-table), :mod:`~trms_sim.sweep.execute` (Dask, the lock, resume). The figures of a sweep are in
-:mod:`trms_sim.figures.sweeps`.
+table), :mod:`~trms_sim.sweep.tasks` (the tasks, here or on Dask, shared with ``trms tune``),
+:mod:`~trms_sim.sweep.execute` (the lock, resume, the local cluster). The figures of a sweep
+are in :mod:`trms_sim.figures.sweeps`.
 """
 
 from trms_sim.sweep.batches import (
@@ -32,12 +33,10 @@ from trms_sim.sweep.execute import (
     SweepBusyError,
     SweepInterruptedError,
     SweepResult,
-    default_workers,
     quiet_dask_logs,
     quiet_local_shutdown,
     run_sweep,
     start_local_cluster,
-    worker_threads,
 )
 from trms_sim.sweep.expand import (
     RunSpec,
@@ -75,6 +74,13 @@ from trms_sim.sweep.spec import (
     VarySpec,
     parse_sweep,
 )
+from trms_sim.sweep.tasks import (
+    default_workers,
+    group_key,
+    lost_worker_error,
+    run_tasks,
+    worker_threads,
+)
 
 __all__ = [
     "CONTROLLERS_KEY",
@@ -99,9 +105,11 @@ __all__ = [
     "default_workers",
     "flatten_metrics",
     "grid_values",
+    "group_key",
     "json_bytes",
     "load_record",
     "load_sweep",
+    "lost_worker_error",
     "new_record",
     "parse_sweep",
     "plan_batches",
@@ -114,6 +122,7 @@ __all__ = [
     "run_group",
     "run_one",
     "run_sweep",
+    "run_tasks",
     "save_record",
     "spec_dict",
     "start_local_cluster",

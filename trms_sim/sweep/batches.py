@@ -297,9 +297,12 @@ def _controller_batch(members: list[_Member]) -> Any:
     return None
 
 
-def _lockstep(members: list[_Member]) -> list[Any] | None:
-    """Run the members as one lockstep batch; their trajectories, or None if it cannot run."""
-    from trms_sim.batch import LockstepPool, run_batch
+def _lockstep(members: list[_Member], nthread: int) -> list[Any] | None:
+    """Run the members as one lockstep batch on ``nthread`` threads; their trajectories, or None.
+
+    None when the batch cannot run (its members then run alone).
+    """
+    from trms_sim.batch import run_batch
     from trms_sim.experiment import divergence_limits, initial_state, run_meta
 
     batch = _controller_batch(members)
@@ -307,23 +310,23 @@ def _lockstep(members: list[_Member]) -> list[Any] | None:
         return None
     exp = members[0].exp
     try:
-        # One thread: a worker is one core (the per-run engine's too).
-        with LockstepPool(members[0].plant.model, nthread=0) as pool:
-            res = run_batch(
-                [m.plant for m in members], batch, [m.references for m in members],
-                exp.run.duration_s, control_period_steps=exp.control_period_steps,
-                x0=[initial_state(m.exp) for m in members], limits=divergence_limits(exp),
-                metas=[run_meta(m.exp, m.exp.controllers[0], m.spec["config_toml"])
-                       for m in members],
-                pool=pool,
-            )  # fmt: skip
+        res = run_batch(
+            [m.plant for m in members], batch, [m.references for m in members],
+            exp.run.duration_s, control_period_steps=exp.control_period_steps,
+            x0=[initial_state(m.exp) for m in members], limits=divergence_limits(exp),
+            metas=[run_meta(m.exp, m.exp.controllers[0], m.spec["config_toml"])
+                   for m in members],
+            nthread=nthread,
+        )  # fmt: skip
     except Exception:  # the batch could not run: its members run alone, from scratch
         return None
     return res.trajectories
 
 
-def batch_trajectories(specs: Sequence[Spec]) -> list[Any | None]:
+def batch_trajectories(specs: Sequence[Spec], nthread: int = 1) -> list[Any | None]:
     """Run the runs as one lockstep batch; return each run's trajectory (None: run it alone).
+
+    ``nthread``: the threads MuJoCo steps the batch on, counting the caller's (1: this one).
 
     None where its plant or references could not be made; every one None when the batch
     could not run (a controller could not be built, or the members cannot batch together).
@@ -337,15 +340,18 @@ def batch_trajectories(specs: Sequence[Spec]) -> list[Any | None]:
     with threadpool_limits(limits=1, user_api="blas"):
         built = [_build(s) for s in specs]
         members = [m for m in built if m is not None]
-        trajs = _lockstep(members) if len(members) > 1 else None
+        trajs = _lockstep(members, nthread) if len(members) > 1 else None
     if trajs is None:
         return [None] * len(specs)
     got = iter(trajs)
     return [None if m is None else next(got) for m in built]
 
 
-def run_group(specs: Sequence[Spec]) -> list[dict[str, Any]]:
+def run_group(specs: Sequence[Spec], nthread: int = 1) -> list[dict[str, Any]]:
     """Run a task of :func:`plan_batches` (the Dask task); return a record per run, in order.
+
+    ``nthread``: the threads a batch steps on, counting the caller's: 1 in a Dask task (a
+    worker runs one task per thread), the cores this process may use when it runs alone.
 
     One spec runs alone (:func:`~trms_sim.sweep.records.run_one`); several run as one
     lockstep batch (:func:`batch_trajectories`), and a run the batch could not take runs
@@ -354,7 +360,7 @@ def run_group(specs: Sequence[Spec]) -> list[dict[str, Any]]:
     if len(specs) == 1:
         return [run_one(specs[0])]
     t0, c0 = time.perf_counter(), time.process_time()
-    trajs = batch_trajectories(specs)
+    trajs = batch_trajectories(specs, nthread)
     host, pid = socket.gethostname(), os.getpid()
     recs: list[dict[str, Any] | None] = []
     for spec, traj in zip(specs, trajs, strict=True):

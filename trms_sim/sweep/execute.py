@@ -1,55 +1,47 @@
-"""Execution of a sweep: in-process or on a Dask cluster, with a folder lock and resume."""
+"""Execution of a sweep: its folder lock, resume, its tables, and the local Dask cluster.
+
+The tasks themselves run through :func:`trms_sim.sweep.tasks.run_tasks` (shared with
+``trms tune``).
+"""
 
 from __future__ import annotations
 
 import contextlib
-import os
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from trms_sim import __version__
 from trms_sim.errors import OutputError, TrmsError
-from trms_sim.sweep.batches import DEFAULT_BATCH_SIZE, BatchPlan, plan_batches, run_group
+from trms_sim.sweep.batches import DEFAULT_BATCH_SIZE, plan_batches
 from trms_sim.sweep.expand import Sweep
 from trms_sim.sweep.records import (
     json_bytes,
     load_record,
-    new_record,
     save_record,
     spec_dict,
     write_atomic,
 )
 from trms_sim.sweep.results import collect_rows, write_results
 from trms_sim.sweep.spec import STATUSES
+from trms_sim.sweep.tasks import run_tasks, worker_threads
 
 __all__ = [
     "LOCK_NAME",
     "SweepResult",
     "SweepBusyError",
     "SweepInterruptedError",
-    "default_workers",
     "start_local_cluster",
     "quiet_dask_logs",
     "quiet_local_shutdown",
     "run_sweep",
-    "worker_threads",
-    "group_key",
 ]
 
 
 # ---------------------------------------------------------------------------- execution
-def default_workers() -> int:
-    """Return the default number of local workers: the CPU cores this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
-
-
 def start_local_cluster(n_workers: int = 2) -> Any:
     """Start a Dask LocalCluster of ``n_workers`` processes with one thread each.
 
@@ -232,7 +224,7 @@ def run_sweep(
             (sweep_dir / _OWNER_NAME).unlink()
 
 
-def _run_locked(  # noqa: C901 - predates the complexity rules; to split (issue 24)
+def _run_locked(
     sweep: Sweep,
     sweep_dir: Path,
     t0: float,
@@ -243,52 +235,29 @@ def _run_locked(  # noqa: C901 - predates the complexity rules; to split (issue 
     on_start: Callable[[int, int], None] | None,
     on_done: Callable[[dict[str, Any]], None] | None,
 ) -> SweepResult:
-    runs_dir = sweep_dir / "runs"
+    """Run the sweep with its folder locked: the pending runs, then the tables."""
     write_atomic(sweep_dir / "sweep.toml", sweep.source_text.encode())
     write_atomic(sweep_dir / "sweep.json", json_bytes(_manifest(sweep)))
-
-    todo, skipped = [], 0
-    for run in sweep.unique_runs:
-        rec = load_record(runs_dir / f"{run.run_id}.json")
-        if rec is not None and not (retry_failed and rec.get("status") == "failed"):
-            skipped += 1
-        else:
-            todo.append(spec_dict(run, sweep.name, record))
+    todo, skipped = _pending(sweep, sweep_dir / "runs", record, retry_failed)
     plan = plan_batches(todo, batch_size, worker_threads(client))
     if on_start is not None:
         on_start(len(todo), skipped)
-
     failed: list[dict[str, Any]] = []
-
-    def done(rec: dict[str, Any]) -> None:
-        save_record(runs_dir, rec)
-        if rec["status"] == "failed":
-            failed.append(rec)
-        if on_done is not None:
-            on_done(rec)
-
     interrupted = False
     try:
-        with _sigterm_as_interrupt():
-            if client is None:
-                for group in plan.groups:
-                    for rec in run_group(group):
-                        done(rec)
-            else:
-                _run_on_dask(client, plan, done)
+        run_tasks(plan.groups, _saver(sweep_dir / "runs", failed, on_done), client)
     except KeyboardInterrupt:
         interrupted = True
     parquet, csv = write_results(sweep, sweep_dir)
     rows = collect_rows(sweep, sweep_dir)
     if interrupted:
         raise SweepInterruptedError(sweep_dir, len(rows), len(sweep.runs), parquet)
-    counts = {s: sum(r["status"] == s for r in rows) for s in STATUSES}
     return SweepResult(
         out_dir=sweep_dir,
         n_runs=len(sweep.runs),
         n_skipped=skipped,
         n_executed=len(todo),
-        status_counts=counts,
+        status_counts={s: sum(r["status"] == s for r in rows) for s in STATUSES},
         results_parquet=parquet,
         results_csv=csv,
         wall_time_s=time.perf_counter() - t0,
@@ -297,92 +266,38 @@ def _run_locked(  # noqa: C901 - predates the complexity rules; to split (issue 
     )
 
 
-@contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """Treat SIGTERM like Ctrl-C while the runs go (main thread only): records stay whole."""
-    import signal
+def _pending(
+    sweep: Sweep, runs_dir: Path, record: bool, retry_failed: bool
+) -> tuple[list[dict[str, Any]], int]:
+    """Return the specs of the runs to execute, and how many are skipped (recorded already).
 
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
-
-    old = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
+    A run with a record is done, unless ``retry_failed`` and it failed.
+    """
+    todo, skipped = [], 0
+    for run in sweep.unique_runs:
+        rec = load_record(runs_dir / f"{run.run_id}.json")
+        if rec is not None and not (retry_failed and rec.get("status") == "failed"):
+            skipped += 1
+        else:
+            todo.append(spec_dict(run, sweep.name, record))
+    return todo, skipped
 
 
-def worker_threads(client: Any) -> int:
-    """Return the threads of ``client``'s workers (the tasks that run at once); 1 in-process."""
-    if client is None:
-        return 1
-    return max(1, sum(client.nthreads().values()))
+def _saver(
+    runs_dir: Path,
+    failed: list[dict[str, Any]],
+    on_done: Callable[[dict[str, Any]], None] | None,
+) -> Callable[[dict[str, Any]], None]:
+    """Return the callback that saves each record as it lands, collecting the failed ones."""
 
+    def done(rec: dict[str, Any]) -> None:
+        save_record(runs_dir, rec)
+        if rec["status"] == "failed":
+            failed.append(rec)
+        if on_done is not None:
+            on_done(rec)
 
-def group_key(group: list[Any]) -> str:
-    """Return the Dask key of a task: its run's, or its batch's first run and size."""
-    first = group[0]["run_id"]
-    return f"trms-run-{first}" if len(group) == 1 else f"trms-batch-{first}-{len(group)}"
-
-
-def _run_on_dask(client: Any, plan: BatchPlan, done: Callable[[dict], None]) -> None:
-    from distributed import wait
-
-    futures = {}
-    for group in plan.groups:
-        # pure=False: a re-run must execute, never reuse a result the scheduler still holds.
-        fut = client.submit(run_group, group, key=group_key(group), pure=False)
-        futures[fut.key] = (fut, group)
-    pending = {f for f, _ in futures.values()}
-    try:
-        with _interrupt_flag() as stop:
-            while pending:
-                # A KeyboardInterrupt raised inside distributed's blocking calls leaves its
-                # event loop printing tracebacks; a signal only sets this flag, and the loop
-                # looks at it twice a second.
-                if stop.is_set():
-                    raise KeyboardInterrupt
-                try:
-                    finished, pending = wait(pending, timeout=0.5, return_when="FIRST_COMPLETED")
-                except TimeoutError:
-                    continue
-                for fut in finished:
-                    group = futures[fut.key][1]
-                    try:
-                        recs = fut.result()
-                    except Exception as exc:  # the worker died (e.g. KilledWorker): record
-                        why = f"{type(exc).__name__}: {exc}"
-                        recs = [new_record(spec, status="failed", error=why) for spec in group]
-                    fut.release()
-                    for rec in recs:
-                        done(rec)
-    finally:
-        client.cancel([f for f, _ in futures.values()])
-
-
-@contextlib.contextmanager
-def _interrupt_flag() -> Iterator[threading.Event]:
-    """Yield an event that SIGINT and SIGTERM set (in the main thread; elsewhere, never set)."""
-    import signal
-
-    stop = threading.Event()
-    if threading.current_thread() is not threading.main_thread():
-        yield stop
-        return
-
-    def handler(signum: int, frame: Any) -> None:
-        stop.set()
-
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield stop
-    finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
+    return done
 
 
 def _manifest(sweep: Sweep) -> dict[str, Any]:

@@ -34,14 +34,12 @@ from trms_sim.provenance import provenance
 from trms_sim.sweep import (
     DEFAULT_BATCH_SIZE,
     load_record,
-    new_record,
     plan_batches,
-    run_group,
+    run_tasks,
     save_record,
     worker_threads,
     write_atomic,
 )
-from trms_sim.sweep.execute import group_key
 from trms_sim.tune.spec import METRIC_AXES, Tune, metric_value
 
 __all__ = [
@@ -428,7 +426,9 @@ def _execute(
     """Run every run of the batch not yet recorded; return all records by run id.
 
     The runs to do go in lockstep batches of at most ``run_batch_size``
-    (:func:`trms_sim.sweep.plan_batches`), each one task.
+    (:func:`trms_sim.sweep.plan_batches`), each one task (:func:`trms_sim.sweep.run_tasks`:
+    a batch that loses its Dask worker runs again run by run, so only a run that kills its
+    worker fails).
     """
     records: dict[str, dict[str, Any]] = {}
     todo: dict[str, dict[str, Any]] = {}
@@ -447,35 +447,5 @@ def _execute(
         records[rec["run_id"]] = rec
 
     plan = plan_batches(list(todo.values()), run_batch_size, worker_threads(client))
-    if client is None:
-        for group in plan.groups:
-            for rec in run_group(group):
-                done(rec)
-    else:
-        _run_on_dask(client, plan.groups, done)
+    run_tasks(plan.groups, done, client, key_prefix="trms-tune")
     return records
-
-
-def _run_on_dask(
-    client: Any, groups: list[list[Any]], done: Callable[[dict[str, Any]], None]
-) -> None:
-    """Run the tasks on Dask, handing each record to ``done`` as its task completes."""
-    from distributed import as_completed
-
-    futures = {
-        client.submit(run_group, g, key=group_key(g).replace("trms-", "trms-tune-"), pure=False): g
-        for g in groups
-    }
-    try:
-        for fut in as_completed(list(futures)):
-            group = futures[fut]
-            try:
-                recs = fut.result()
-            except Exception as exc:  # the worker died: failed runs, the tune goes on
-                why = f"{type(exc).__name__}: {exc}"
-                recs = [new_record(s, status="failed", error=why) for s in group]
-            fut.release()
-            for rec in recs:
-                done(rec)
-    finally:
-        client.cancel(list(futures))
