@@ -13,15 +13,24 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
+import mujoco.batch
 import pytest
 
-from tests.support.crashing import KEY, RegisterOnWorkers, register_here
+from tests.support.dask_probes import (
+    BATCH_THREADS_TOPIC,
+    KEY,
+    CountBatchThreadsOnWorkers,
+    CountedBatch,
+    RegisterOnWorkers,
+    register_here,
+)
 from tests.test_sweep_batches import worst_metric
 from trms_sim import jsonio
 from trms_sim.controller import unregister
-from trms_sim.sweep import load_sweep, run_group, run_sweep, spec_dict
+from trms_sim.sweep import load_sweep, run_group, run_sweep, run_tasks, spec_dict
 from trms_sim.tune.search import run_tune
 from trms_sim.tune.spec import load_tune
 
@@ -85,14 +94,17 @@ def test_a_run_that_kills_its_worker_fails_alone_and_the_rest_of_its_batch_compl
     key = "controllers.0.parameters.crash_at_s"
     crashers = {r for r, rec in got.items() if rec["varied"][key] < DURATION_S}
     assert len(crashers) == 1
+    # The batch mates of the run that kills its worker complete; the run fails, and says why.
+    assert {r: rec["status"] for r, rec in got.items() if r not in crashers} == dict.fromkeys(
+        set(got) - crashers, "ok"
+    )
     for run_id, rec in got.items():
         if run_id in crashers:
             assert rec["status"] == "failed" and rec["metrics"] is None
-            assert rec["worker_lost"] is True
             assert "crashes its worker" in rec["error"] and "KilledWorker" in rec["error"]
             assert "its batch of 2 had lost its worker too" in rec["error"]
+            assert rec["worker_lost"] is True
         else:
-            assert rec["status"] == "ok", rec["error"]
             assert "worker_lost" not in rec
     assert result.status_counts == {"ok": 3, "diverged": 0, "failed": 1}
     assert {r["run_id"] for r in result.failed} == crashers
@@ -153,3 +165,37 @@ def test_a_tune_trial_whose_run_kills_its_worker_fails_and_its_batch_mates_are_t
             assert "crashes its worker" in r["error"]
         else:
             assert math.isfinite(r["objective"]) and r["error"] is None
+
+
+def mass_specs(tmp_path: Path, n: int) -> list[dict]:
+    """``n`` short runs (the crashing controller, never crashing) of other masses: one batch."""
+    values = ", ".join(f"{0.9 + 0.05 * i:.2f}" for i in range(n))
+    path = tmp_path / "masses.toml"
+    path.write_text(
+        f'base = "{crashing_base(tmp_path)}"\n[sweep]\nmode = "grid"\n'
+        f'[[sweep.vary]]\nkey = "plant.mismatch.mass_factor"\nvalues = [{values}]\n'
+    )
+    sw = load_sweep(path, ["run.duration_s=0.2"])
+    return [spec_dict(run, sw.name, False) for run in sw.unique_runs]
+
+
+def test_a_batch_on_a_one_thread_dask_worker_steps_on_one_thread(tmp_path, client):
+    assert set(client.nthreads().values()) == {1}
+    client.register_plugin(CountBatchThreadsOnWorkers())
+    got: list[dict] = []
+    run_tasks([mass_specs(tmp_path, 3)], got.append, client)
+    assert [r["status"] for r in got] == ["ok"] * 3
+    assert {r["batch_size"] for r in got} == {3}
+    # MuJoCo's own count of the batch's threads, logged on the worker that stepped it.
+    assert [m for _, m in client.get_events(BATCH_THREADS_TOPIC)] == [1]
+
+
+def test_a_batch_run_in_this_process_steps_on_the_cores_this_process_may_use(
+    tmp_path, monkeypatch, crashing
+):
+    monkeypatch.setattr(mujoco.batch, "Batch", CountedBatch)
+    monkeypatch.setattr(CountedBatch, "made", [])
+    got: list[dict] = []
+    run_tasks([mass_specs(tmp_path, 2)], got.append, None)
+    assert {r["batch_size"] for r in got} == {2}
+    assert CountedBatch.made == [len(os.sched_getaffinity(0))]
