@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 __all__ = ["sweep", "sweep_report"]
 
 
-def sweep(  # noqa: C901 - predates the complexity rules; to split (issue 24)
+def sweep(
     sweep_file: Annotated[Path, typer.Argument(help="Sweep TOML file (experiments/sweeps/).")],
     workers: Annotated[
         int | None,
@@ -77,20 +77,36 @@ def sweep(  # noqa: C901 - predates the complexity rules; to split (issue 24)
     """
     # Imported here: pydantic, numpy and the config models cost ~0.4 s to import, and
     # `trms --version` imports this module.
-    from trms_sim.config import ConfigError
-    from trms_sim.errors import EXIT_INTERRUPTED
-    from trms_sim.sweep import (
-        DEFAULT_BATCH_SIZE,
-        SweepBusyError,
-        SweepInterruptedError,
-        load_sweep,
-        quiet_dask_logs,
-        run_sweep,
-    )
+    from trms_sim.sweep import DEFAULT_BATCH_SIZE
 
     if workers is not None and scheduler is not None:
         raise fail("--workers and --scheduler exclude each other")
     text = not (quiet or json_)  # under --json the document is all stdout gets
+    sw = _load(sweep_file, set_, limit, text)
+    result = _execute(
+        sw,
+        out,
+        workers,
+        scheduler,
+        text,
+        record=record,
+        retry_failed=retry_failed,
+        batch_size=DEFAULT_BATCH_SIZE if batch_size is None else batch_size,
+    )
+    _print_failed(sweep_file, result.failed)
+    if json_:
+        print_json(_document(sw, out, result))
+    if text:
+        _print_summary(result)
+    if result.failed:
+        raise typer.Exit(1)
+
+
+def _load(sweep_file: Path, set_: list[str], limit: int | None, text: bool) -> Any:
+    """Load and expand the sweep file (exit 2 on bad input); say its size on a terminal."""
+    from trms_sim.config import ConfigError
+    from trms_sim.sweep import load_sweep
+
     try:
         sw = load_sweep(sweep_file, set_, limit)
     except ConfigError as exc:
@@ -102,6 +118,24 @@ def sweep(  # noqa: C901 - predates the complexity rules; to split (issue 24)
             highlight=False,
             soft_wrap=True,
         )
+    return sw
+
+
+def _execute(
+    sw: Any,
+    out: Path,
+    workers: int | None,
+    scheduler: str | None,
+    text: bool,
+    **options: Any,
+) -> Any:
+    """Run the sweep on its cluster with a progress bar; return its :class:`SweepResult`.
+
+    ``options`` go to :func:`trms_sim.sweep.run_sweep`. Exits 2 when another sweep holds the
+    folder, 130 when interrupted (after saying how far it got).
+    """
+    from trms_sim.errors import EXIT_INTERRUPTED
+    from trms_sim.sweep import SweepBusyError, SweepInterruptedError, quiet_dask_logs, run_sweep
 
     interrupted = None
     try:
@@ -109,14 +143,7 @@ def sweep(  # noqa: C901 - predates the complexity rules; to split (issue 24)
             try:
                 with _SweepProgress(not text, err_console) as bar:
                     result = run_sweep(
-                        sw,
-                        out,
-                        client=client,
-                        record=record,
-                        retry_failed=retry_failed,
-                        batch_size=DEFAULT_BATCH_SIZE if batch_size is None else batch_size,
-                        on_start=bar.start,
-                        on_done=bar.done,
+                        sw, out, client=client, on_start=bar.start, on_done=bar.done, **options
                     )
             except SweepBusyError as exc:
                 raise fail(str(exc)) from None
@@ -129,8 +156,12 @@ def sweep(  # noqa: C901 - predates the complexity rules; to split (issue 24)
     if interrupted is not None:
         err_console.print(str(interrupted), markup=False, highlight=False, soft_wrap=True)
         raise typer.Exit(EXIT_INTERRUPTED)
+    return result
 
-    for rec in result.failed[:10]:
+
+def _print_failed(sweep_file: Path, failed: list[dict[str, Any]]) -> None:
+    """Name the first ten failed runs on stderr, each with its error (a lost worker's too)."""
+    for rec in failed[:10]:
         err_console.print(
             f"{sweep_file}: run {rec['run_id']} ({rec['experiment']}/{rec['controller']}, "
             f"{rec['varied']}) failed: {rec['error']}",
@@ -138,45 +169,47 @@ def sweep(  # noqa: C901 - predates the complexity rules; to split (issue 24)
             highlight=False,
             soft_wrap=True,
         )
-    if len(result.failed) > 10:
-        err_console.print(f"... and {len(result.failed) - 10} more failed runs", markup=False)
-    if json_:
-        print_json(
-            {
-                "sweep": sw.name,
-                "out_dir": str(out / sw.name),
-                "runs": len(sw.runs),
-                "executed": result.n_executed,
-                "skipped": result.n_skipped,
-                "status_counts": result.status_counts,
-                "wall_time_s": result.wall_time_s,
-                "batching": result.batching,
-                "failed": [
-                    {k: rec.get(k) for k in ("run_id", "experiment", "controller", "error")}
-                    for rec in result.failed
-                ],
-                "results_parquet": str(result.results_parquet),
-                "results_csv": str(result.results_csv),
-            }
-        )
-    if text:
-        c = result.status_counts
-        console.print(
-            f"{result.n_executed} run(s) now, {result.n_skipped} already done; "
-            f"{c['ok']} ok, {c['diverged']} diverged, {c['failed']} failed "
-            f"in {result.wall_time_s:.1f} s",
-            highlight=False,
-            soft_wrap=True,
-        )
-        if result.n_executed:
-            console.print(result.batching, highlight=False, soft_wrap=True, markup=False)
-        console.print(
-            f"wrote {result.results_parquet} and {result.results_csv}",
-            highlight=False,
-            soft_wrap=True,
-        )
-    if result.failed:
-        raise typer.Exit(1)
+    if len(failed) > 10:
+        err_console.print(f"... and {len(failed) - 10} more failed runs", markup=False)
+
+
+def _document(sw: Any, out: Path, result: Any) -> dict[str, Any]:
+    """Return the ``--json`` document of a finished sweep."""
+    return {
+        "sweep": sw.name,
+        "out_dir": str(out / sw.name),
+        "runs": len(sw.runs),
+        "executed": result.n_executed,
+        "skipped": result.n_skipped,
+        "status_counts": result.status_counts,
+        "wall_time_s": result.wall_time_s,
+        "batching": result.batching,
+        "failed": [
+            {k: rec.get(k) for k in ("run_id", "experiment", "controller", "error")}
+            for rec in result.failed
+        ],
+        "results_parquet": str(result.results_parquet),
+        "results_csv": str(result.results_csv),
+    }
+
+
+def _print_summary(result: Any) -> None:
+    """Print the counts, the batching and the tables written."""
+    c = result.status_counts
+    console.print(
+        f"{result.n_executed} run(s) now, {result.n_skipped} already done; "
+        f"{c['ok']} ok, {c['diverged']} diverged, {c['failed']} failed "
+        f"in {result.wall_time_s:.1f} s",
+        highlight=False,
+        soft_wrap=True,
+    )
+    if result.n_executed:
+        console.print(result.batching, highlight=False, soft_wrap=True, markup=False)
+    console.print(
+        f"wrote {result.results_parquet} and {result.results_csv}",
+        highlight=False,
+        soft_wrap=True,
+    )
 
 
 class _SweepProgress(CountProgress):

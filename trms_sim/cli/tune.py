@@ -19,7 +19,7 @@ from trms_sim.cli.output import CountProgress, JsonOption, console, err_console,
 __all__ = ["tune"]
 
 
-def tune(  # noqa: C901, PLR0915 - predates the complexity rules; to split (issue 24)
+def tune(
     tune_file: Annotated[Path, typer.Argument(help="Tune TOML file (experiments/tune/).")],
     trials: Annotated[
         int | None,
@@ -73,62 +73,22 @@ def tune(  # noqa: C901, PLR0915 - predates the complexity rules; to split (issu
     # Imported here: optuna, dask and the config models cost seconds to import, and
     # `trms --version` imports this module.
     from trms_sim.config import ConfigError
-    from trms_sim.sweep import DEFAULT_BATCH_SIZE, default_workers
-    from trms_sim.tune.search import require_optuna, run_tune
-    from trms_sim.tune.spec import load_tune
+    from trms_sim.sweep import DEFAULT_BATCH_SIZE
+    from trms_sim.tune.search import run_tune
 
-    if workers is not None and scheduler is not None:
-        raise fail("--workers and --scheduler exclude each other")
-    if trials is not None and trials < 1:
-        raise fail(f"--trials: must be at least 1, got {trials}")
-    if workers is not None and workers < 0:
-        raise fail(f"--workers: must be at least 0, got {workers}")
-    if seed is not None and seed < 0:
-        raise fail(f"--seed: must be at least 0, got {seed}")
-    try:
-        require_optuna()
-        tn = load_tune(tune_file, set_)
-    except ConfigError as exc:
-        raise fail(str(exc)) from None
-
+    _check_options(workers, scheduler, trials, seed)
+    tn = _load(tune_file, set_)
     quiet = quiet or json_  # the document is all stdout gets
     with dask_client(workers, scheduler) as client:
-        # Trials are asked in batches of the workers' threads (one each locally).
-        if client is not None and scheduler is not None:
-            batch = max(1, sum(client.nthreads().values()))
-        else:
-            batch = max(1, default_workers() if workers is None else workers)
-        if ask is not None:
-            batch = ask
+        batch = _ask_size(client, workers, scheduler, ask)
         if not quiet:
-            s = tn.config.search
-            console.print(
-                f"tune {tn.name}: {tn.controller_label} ({tn.controller_type}), "
-                f"{len(tn.space)} parameter(s) on {len(tn.bases)} experiment(s), "
-                f"{s.sampler} seed {s.seed if seed is None else seed}, batches of {batch}",
-                highlight=False,
-                soft_wrap=True,
-            )
-
-        def show(number: int, oc: Any, values: Mapping[str, Any]) -> None:
-            if quiet:
-                return
-            obj = "–" if oc.objective is None else f"{oc.objective:.6g}"
-            why = f" ({oc.error})" if oc.error else ""
-            shown = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
-                              for k, v in values.items())  # fmt: skip
-            console.print(
-                f"trial {number}: {oc.status}, objective {obj}; {shown}{why}",
-                highlight=False,
-                soft_wrap=True,
-                markup=False,
-            )
-
+            _print_header(tn, seed, batch)
         bar = _TuneProgress(quiet, err_console)
 
         def told(number: int, oc: Any, values: Mapping[str, Any]) -> None:
             bar.told(oc)
-            show(number, oc, values)
+            if not quiet:
+                _print_trial(number, oc, values)
 
         try:
             with bar:
@@ -141,48 +101,9 @@ def tune(  # noqa: C901, PLR0915 - predates the complexity rules; to split (issu
             raise fail(str(exc)) from None
 
     if json_:
-        print_json(
-            {
-                "tune": tn.name,
-                "out_dir": str(out / tn.name),
-                "new_trials": result.n_new,
-                "trials": result.n_trials,
-                "status_counts": result.status_counts,
-                "wall_time_s": result.wall_time_s,
-                "best": result.best,
-                "defaults": result.defaults,
-                "outputs": {k: str(p) for k, p in result.outputs.items()},
-            }
-        )
+        print_json(_document(tn, out, result))
     if not quiet:
-        c = result.status_counts
-        console.print(
-            f"{result.n_new} trial(s) now, {result.n_trials} in all: {c['ok']} ok, "
-            f"{c['infeasible']} infeasible, {c['failed']} failed in {result.wall_time_s:.1f} s",
-            highlight=False,
-            soft_wrap=True,
-        )
-        if result.best is not None:
-            b, d = result.best, result.defaults
-            vs = ""
-            if d and d["objective"] is not None:
-                vs = f" (defaults, trial {d['trial']}: {d['objective']:.6g})"
-            console.print(
-                f"best: trial {b['trial']}, objective {b['objective']:.6g}{vs}; {b['values']}",
-                highlight=False,
-                soft_wrap=True,
-                markup=False,
-            )
-            for e in b.get("at_edge") or []:
-                console.print(
-                    f"best {e['parameter']} = {b['values'][e['parameter']]:.6g} is on the "
-                    f"{e['end']} edge of its range [{e['low']:g}, {e['high']:g}]: widen it",
-                    highlight=False,
-                    soft_wrap=True,
-                    markup=False,
-                )
-        for path in result.outputs.values():
-            console.print(f"wrote {path}", highlight=False, soft_wrap=True)
+        _print_summary(result)
     if result.best is None:
         err_console.print(
             f"{tune_file}: no feasible trial in {result.n_trials}; no best.toml",
@@ -191,6 +112,121 @@ def tune(  # noqa: C901, PLR0915 - predates the complexity rules; to split (issu
             soft_wrap=True,
         )
         raise typer.Exit(1)
+
+
+def _check_options(
+    workers: int | None, scheduler: str | None, trials: int | None, seed: int | None
+) -> None:
+    """Exit 2 with one line on options that exclude each other or are out of range."""
+    if workers is not None and scheduler is not None:
+        raise fail("--workers and --scheduler exclude each other")
+    if trials is not None and trials < 1:
+        raise fail(f"--trials: must be at least 1, got {trials}")
+    if workers is not None and workers < 0:
+        raise fail(f"--workers: must be at least 0, got {workers}")
+    if seed is not None and seed < 0:
+        raise fail(f"--seed: must be at least 0, got {seed}")
+
+
+def _load(tune_file: Path, set_: list[str]) -> Any:
+    """Load the tune file (optuna must be there); exit 2 with one line on bad input."""
+    from trms_sim.config import ConfigError
+    from trms_sim.tune.search import require_optuna
+    from trms_sim.tune.spec import load_tune
+
+    try:
+        require_optuna()
+        return load_tune(tune_file, set_)
+    except ConfigError as exc:
+        raise fail(str(exc)) from None
+
+
+def _ask_size(client: Any, workers: int | None, scheduler: str | None, ask: int | None) -> int:
+    """Return the trials asked at once: ``--ask``, else the workers' threads (one each locally)."""
+    from trms_sim.sweep import default_workers
+
+    if ask is not None:
+        return ask
+    if client is not None and scheduler is not None:
+        return max(1, sum(client.nthreads().values()))
+    return max(1, default_workers() if workers is None else workers)
+
+
+def _print_header(tn: Any, seed: int | None, batch: int) -> None:
+    """Say what is tuned, on what, with which sampler and seed, in batches of how many."""
+    s = tn.config.search
+    console.print(
+        f"tune {tn.name}: {tn.controller_label} ({tn.controller_type}), "
+        f"{len(tn.space)} parameter(s) on {len(tn.bases)} experiment(s), "
+        f"{s.sampler} seed {s.seed if seed is None else seed}, batches of {batch}",
+        highlight=False,
+        soft_wrap=True,
+    )
+
+
+def _print_trial(number: int, oc: Any, values: Mapping[str, Any]) -> None:
+    """Print one told trial: its status, objective, values and why (if not ok)."""
+    obj = "–" if oc.objective is None else f"{oc.objective:.6g}"
+    why = f" ({oc.error})" if oc.error else ""
+    shown = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                      for k, v in values.items())  # fmt: skip
+    console.print(
+        f"trial {number}: {oc.status}, objective {obj}; {shown}{why}",
+        highlight=False,
+        soft_wrap=True,
+        markup=False,
+    )
+
+
+def _document(tn: Any, out: Path, result: Any) -> dict[str, Any]:
+    """Return the ``--json`` document of a finished tune."""
+    return {
+        "tune": tn.name,
+        "out_dir": str(out / tn.name),
+        "new_trials": result.n_new,
+        "trials": result.n_trials,
+        "status_counts": result.status_counts,
+        "wall_time_s": result.wall_time_s,
+        "best": result.best,
+        "defaults": result.defaults,
+        "outputs": {k: str(p) for k, p in result.outputs.items()},
+    }
+
+
+def _print_summary(result: Any) -> None:
+    """Print the counts, the best trial against the defaults, edges, and the files written."""
+    c = result.status_counts
+    console.print(
+        f"{result.n_new} trial(s) now, {result.n_trials} in all: {c['ok']} ok, "
+        f"{c['infeasible']} infeasible, {c['failed']} failed in {result.wall_time_s:.1f} s",
+        highlight=False,
+        soft_wrap=True,
+    )
+    if result.best is not None:
+        _print_best(result.best, result.defaults)
+    for path in result.outputs.values():
+        console.print(f"wrote {path}", highlight=False, soft_wrap=True)
+
+
+def _print_best(b: Mapping[str, Any], d: Mapping[str, Any] | None) -> None:
+    """Print the best trial (against the defaults' objective) and the values on an edge."""
+    vs = ""
+    if d and d["objective"] is not None:
+        vs = f" (defaults, trial {d['trial']}: {d['objective']:.6g})"
+    console.print(
+        f"best: trial {b['trial']}, objective {b['objective']:.6g}{vs}; {b['values']}",
+        highlight=False,
+        soft_wrap=True,
+        markup=False,
+    )
+    for e in b.get("at_edge") or []:
+        console.print(
+            f"best {e['parameter']} = {b['values'][e['parameter']]:.6g} is on the "
+            f"{e['end']} edge of its range [{e['low']:g}, {e['high']:g}]: widen it",
+            highlight=False,
+            soft_wrap=True,
+            markup=False,
+        )
 
 
 class _TuneProgress(CountProgress):

@@ -120,7 +120,7 @@ def _axes(metric: str, axes: list[str] | None) -> list[str | None]:
     return [None] if allowed is None else list(axes or allowed)
 
 
-def evaluate_trial(tune: Tune, records: Mapping[str, Mapping[str, Any]]) -> TrialOutcome:  # noqa: C901 - predates the complexity rules; to split (issue 24)
+def evaluate_trial(tune: Tune, records: Mapping[str, Mapping[str, Any]]) -> TrialOutcome:
     """Form a trial's objective and check its constraints from its run records.
 
     Args:
@@ -139,6 +139,22 @@ def evaluate_trial(tune: Tune, records: Mapping[str, Mapping[str, Any]]) -> Tria
         rec = records[name]
         if rec.get("status") == "failed" or rec.get("metrics") is None:
             return TrialOutcome("failed", None, math.inf, f"{name}: {rec.get('error')}")
+    objective = _objective(tune, records, names)
+    if isinstance(objective, TrialOutcome):
+        return objective
+    total, terms = objective
+    violation, why = 0.0, []
+    for part in (_run_violations(tune, records, names), _bound_violations(tune, records, names)):
+        violation += part[0]
+        why.extend(part[1])
+    status = "infeasible" if violation > 0 else "ok"
+    return TrialOutcome(status, total, violation, "; ".join(why) or None, terms)
+
+
+def _objective(
+    tune: Tune, records: Mapping[str, Mapping[str, Any]], names: list[str]
+) -> tuple[float, dict[str, float]] | TrialOutcome:
+    """Return (the weighted sum, each term's value), or the failed outcome of a term undefined."""
     terms: dict[str, float] = {}
     total = 0.0
     for t in tune.config.objective:
@@ -150,6 +166,13 @@ def evaluate_trial(tune: Tune, records: Mapping[str, Mapping[str, Any]]) -> Tria
                     return TrialOutcome("failed", None, math.inf, f"objective: {key} is {v}")
                 terms[key] = v
                 total += t.weight * v
+    return total, terms
+
+
+def _run_violations(
+    tune: Tune, records: Mapping[str, Mapping[str, Any]], names: list[str]
+) -> tuple[float, list[str]]:
+    """Return the violation of the per-run constraints (divergence, deadlines), and why."""
     c = tune.config.constraints
     violation, why = 0.0, []
     for name in names:
@@ -167,7 +190,15 @@ def evaluate_trial(tune: Tune, records: Mapping[str, Mapping[str, Any]]) -> Tria
                     f"{name}: {share:.3g} of the control steps missed their deadline "
                     f"(at most {c.max_deadline_miss_fraction:g})"
                 )
-    for b in c.metric:
+    return violation, why
+
+
+def _bound_violations(
+    tune: Tune, records: Mapping[str, Mapping[str, Any]], names: list[str]
+) -> tuple[float, list[str]]:
+    """Return the violation of the metric bounds (``[[constraints.metric]]``), and why."""
+    violation, why = 0.0, []
+    for b in tune.config.constraints.metric:
         for e in b.experiments or names:
             for a in _axes(b.metric, b.axes):
                 v = metric_value(records[e]["metrics"], b.metric, a)
@@ -181,8 +212,7 @@ def evaluate_trial(tune: Tune, records: Mapping[str, Mapping[str, Any]]) -> Tria
                     elif excess > 0:
                         violation += excess / abs(bound) if bound != 0 else excess
                         why.append(f"{key} = {v:.4g} outside its bound {bound:g}")
-    status = "infeasible" if violation > 0 else "ok"
-    return TrialOutcome(status, total, violation, "; ".join(why) or None, terms)
+    return violation, why
 
 
 # ---------------------------------------------------------------------------- the loop
