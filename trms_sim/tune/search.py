@@ -34,14 +34,12 @@ from trms_sim.provenance import provenance
 from trms_sim.sweep import (
     DEFAULT_BATCH_SIZE,
     load_record,
-    new_record,
     plan_batches,
-    run_group,
+    run_tasks,
     save_record,
     worker_threads,
     write_atomic,
 )
-from trms_sim.sweep.execute import group_key
 from trms_sim.tune.spec import METRIC_AXES, Tune, metric_value
 
 __all__ = [
@@ -122,7 +120,7 @@ def _axes(metric: str, axes: list[str] | None) -> list[str | None]:
     return [None] if allowed is None else list(axes or allowed)
 
 
-def evaluate_trial(tune: Tune, records: Mapping[str, Mapping[str, Any]]) -> TrialOutcome:  # noqa: C901 - predates the complexity rules; to split (issue 24)
+def evaluate_trial(tune: Tune, records: Mapping[str, Mapping[str, Any]]) -> TrialOutcome:
     """Form a trial's objective and check its constraints from its run records.
 
     Args:
@@ -141,6 +139,22 @@ def evaluate_trial(tune: Tune, records: Mapping[str, Mapping[str, Any]]) -> Tria
         rec = records[name]
         if rec.get("status") == "failed" or rec.get("metrics") is None:
             return TrialOutcome("failed", None, math.inf, f"{name}: {rec.get('error')}")
+    objective = _objective(tune, records, names)
+    if isinstance(objective, TrialOutcome):
+        return objective
+    total, terms = objective
+    violation, why = 0.0, []
+    for part in (_run_violations(tune, records, names), _bound_violations(tune, records, names)):
+        violation += part[0]
+        why.extend(part[1])
+    status = "infeasible" if violation > 0 else "ok"
+    return TrialOutcome(status, total, violation, "; ".join(why) or None, terms)
+
+
+def _objective(
+    tune: Tune, records: Mapping[str, Mapping[str, Any]], names: list[str]
+) -> tuple[float, dict[str, float]] | TrialOutcome:
+    """Return (the weighted sum, each term's value), or the failed outcome of a term undefined."""
     terms: dict[str, float] = {}
     total = 0.0
     for t in tune.config.objective:
@@ -152,6 +166,13 @@ def evaluate_trial(tune: Tune, records: Mapping[str, Mapping[str, Any]]) -> Tria
                     return TrialOutcome("failed", None, math.inf, f"objective: {key} is {v}")
                 terms[key] = v
                 total += t.weight * v
+    return total, terms
+
+
+def _run_violations(
+    tune: Tune, records: Mapping[str, Mapping[str, Any]], names: list[str]
+) -> tuple[float, list[str]]:
+    """Return the violation of the per-run constraints (divergence, deadlines), and why."""
     c = tune.config.constraints
     violation, why = 0.0, []
     for name in names:
@@ -169,7 +190,15 @@ def evaluate_trial(tune: Tune, records: Mapping[str, Mapping[str, Any]]) -> Tria
                     f"{name}: {share:.3g} of the control steps missed their deadline "
                     f"(at most {c.max_deadline_miss_fraction:g})"
                 )
-    for b in c.metric:
+    return violation, why
+
+
+def _bound_violations(
+    tune: Tune, records: Mapping[str, Mapping[str, Any]], names: list[str]
+) -> tuple[float, list[str]]:
+    """Return the violation of the metric bounds (``[[constraints.metric]]``), and why."""
+    violation, why = 0.0, []
+    for b in tune.config.constraints.metric:
         for e in b.experiments or names:
             for a in _axes(b.metric, b.axes):
                 v = metric_value(records[e]["metrics"], b.metric, a)
@@ -183,8 +212,7 @@ def evaluate_trial(tune: Tune, records: Mapping[str, Mapping[str, Any]]) -> Tria
                     elif excess > 0:
                         violation += excess / abs(bound) if bound != 0 else excess
                         why.append(f"{key} = {v:.4g} outside its bound {bound:g}")
-    status = "infeasible" if violation > 0 else "ok"
-    return TrialOutcome(status, total, violation, "; ".join(why) or None, terms)
+    return violation, why
 
 
 # ---------------------------------------------------------------------------- the loop
@@ -428,7 +456,9 @@ def _execute(
     """Run every run of the batch not yet recorded; return all records by run id.
 
     The runs to do go in lockstep batches of at most ``run_batch_size``
-    (:func:`trms_sim.sweep.plan_batches`), each one task.
+    (:func:`trms_sim.sweep.plan_batches`), each one task (:func:`trms_sim.sweep.run_tasks`:
+    a batch that loses its Dask worker runs again run by run, so only a run that kills its
+    worker fails).
     """
     records: dict[str, dict[str, Any]] = {}
     todo: dict[str, dict[str, Any]] = {}
@@ -447,35 +477,5 @@ def _execute(
         records[rec["run_id"]] = rec
 
     plan = plan_batches(list(todo.values()), run_batch_size, worker_threads(client))
-    if client is None:
-        for group in plan.groups:
-            for rec in run_group(group):
-                done(rec)
-    else:
-        _run_on_dask(client, plan.groups, done)
+    run_tasks(plan.groups, done, client, key_prefix="trms-tune")
     return records
-
-
-def _run_on_dask(
-    client: Any, groups: list[list[Any]], done: Callable[[dict[str, Any]], None]
-) -> None:
-    """Run the tasks on Dask, handing each record to ``done`` as its task completes."""
-    from distributed import as_completed
-
-    futures = {
-        client.submit(run_group, g, key=group_key(g).replace("trms-", "trms-tune-"), pure=False): g
-        for g in groups
-    }
-    try:
-        for fut in as_completed(list(futures)):
-            group = futures[fut]
-            try:
-                recs = fut.result()
-            except Exception as exc:  # the worker died: failed runs, the tune goes on
-                why = f"{type(exc).__name__}: {exc}"
-                recs = [new_record(s, status="failed", error=why) for s in group]
-            fut.release()
-            for rec in recs:
-                done(rec)
-    finally:
-        client.cancel(list(futures))
