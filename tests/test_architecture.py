@@ -416,7 +416,6 @@ def test_no_module_but_the_plant_reads_a_plants_private_fields():
 # The functions over 80 lines that predate the rule (issue 24: 22 of them then), each with why it
 # is still here; the list may only shrink: an entry that is no longer long must be removed.
 _LONG_OLD_FUNCTIONS = {
-    "trms_sim/cli/sweep.py:sweep": "the sweep command's options and their checks; to split",
     "trms_sim/cli/tune.py:tune": "the tune command's options and their checks; to split",
     "trms_sim/tune/search.py:run_tune": "the study's set-up, trial loop and outputs; to split",
 }

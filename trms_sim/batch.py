@@ -507,7 +507,8 @@ def _row(a: np.ndarray | None, b: int, copy: bool = True) -> np.ndarray | None:
     """
     if a is None:
         return None
-    return a[b].copy() if copy else a[b]
+    row: np.ndarray = a[b]
+    return row.copy() if copy else row
 
 
 def _member(
