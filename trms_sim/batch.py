@@ -39,6 +39,7 @@ import mujoco.rollout
 import numpy as np
 
 from trms_sim.controller import Controller, ControllerBatch, Predictive
+from trms_sim.engine.checks import check_period
 from trms_sim.engine.closed_loop import run_facts
 from trms_sim.engine.limits import BAD_WARNINGS
 from trms_sim.loop import DivergenceLimits, runaway_cause
@@ -189,11 +190,7 @@ def run_batch(
     """
     started = time.perf_counter()
     check_batchable(plants)
-    period = int(control_period_steps)
-    if period < 1 or period != control_period_steps:
-        raise ValueError(
-            f"control_period_steps must be a whole number >= 1, got {control_period_steps}"
-        )
+    period = check_period(control_period_steps)  # the engine's own check
     batch = (
         controllers
         if isinstance(controllers, ControllerBatch)

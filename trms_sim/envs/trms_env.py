@@ -11,8 +11,11 @@ period is ``control_period_s=``, else the config's ``env.control_period_s``, els
 
 Spaces (all SI, radians):
 
-* **action** ``Box(u_min, u_max, (2,))``, float32 by default: the thrust commands (u1, u2)
-  [N], bounded by the model's actuator ``ctrlrange``; the plant clips whatever lies outside.
+* **action** ``Box(u_min, u_max, (2,))``, float32 by default: the plant's inputs (u1, u2) in
+  its unit (:attr:`Plant.input_unit <trms_sim.plant.Plant.input_unit>`): thrust commands [N]
+  on the paper's plant, bounded by the model's actuator ``ctrlrange`` (±15 N); the control
+  voltages [V] on the laboratory rig (``plant.model = "trms_rig"`` with ``[plant.rig]``, as
+  ``experiments/rig_step.toml``), bounded by ±2.5 V. The plant clips whatever lies outside.
 * **observation** ``Box(-inf, inf, (8,))``, float32 (``dtype=np.float64`` for doubles),
   :data:`OBSERVATION_LABELS`:
   ``[x1, x2, x3, x4, F1, F2, r1, r2]``: what the sensors read (angles [rad], rates [rad/s],
@@ -41,7 +44,8 @@ the env was never seeded: the copies of a vector env differ.
 The plant, its MuJoCo model and data, references that no seed changes and (for an episode
 not recorded) the engine with its trajectory arrays are built once and reused across
 resets. The env pickles and deep-copies: the copy rebuilds the MuJoCo objects
-and replays the episode's actions so far, arriving at the same state bit for bit.
+and replays the episode's actions so far, arriving at the same state bit for bit, and takes
+the original's ``np_random`` where it is.
 """
 
 from __future__ import annotations
@@ -60,9 +64,11 @@ from trms_sim.assets import experiment_path
 from trms_sim.config import Experiment, load_experiment
 from trms_sim.engine import ClosedLoop, DivergenceLimits, Sink, runaway_cause
 from trms_sim.engine.checks import check_references
+from trms_sim.envs.constraints import CONSTRAINT_LABELS, constraint_report, limit_vector
 from trms_sim.envs.reward import TrackingReward
 from trms_sim.experiment import build_disturbances, build_plant, build_references, derived_seed
 from trms_sim.plant import MEASUREMENT_LABELS
+from trms_sim.quantities import whole_steps
 
 __all__ = [
     "CONSTRAINT_LABELS",
@@ -77,19 +83,8 @@ __all__ = [
 OBSERVATION_LABELS = (*MEASUREMENT_LABELS, "r1", "r2")
 """The observation vector: measured x1, x2 [rad], x3, x4 [rad/s], F1, F2 [N]; r1, r2 [rad]."""
 
-CONSTRAINT_LABELS = (
-    "u1 - u1_max",
-    "u1_min - u1",
-    "u2 - u2_max",
-    "u2_min - u2",
-    "|x1| - max_abs_x1",
-    "|x2| - max_abs_x2",
-    "|x3| - max_abs_rate",
-    "|x4| - max_abs_rate",
-)
-"""``info["constraint_values"]``, each g ≤ 0 when it holds: the action against the actuators'
-bounds (> 0: the plant clips it, the input saturates) and the state of the step's end against
-the run's divergence limits (> 0: the episode terminates)."""
+RUN_SEED_BOUND = 2**31 - 1
+"""An unseeded reset's run seed is ``np_random.integers(RUN_SEED_BOUND)``: in [0, 2**31 - 1)."""
 
 DEFAULT_CONTROL_PERIOD_S = 0.01
 """The env step when neither the env, ``[env]`` nor ``[run]`` gives a control period [s]."""
@@ -130,8 +125,6 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
-    _seed_pool: list[int]  # unseeded resets' run seeds, drawn ahead
-    _pool_rng: np.random.Generator | None  # the generator they came from
 
     def __init__(
         self,
@@ -174,7 +167,6 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         exp = self._experiment
         self._run_seed_now = self._config_seed = exp.run.seed
         self._seeded = _seed_dependent(exp)
-        self._seed_pool, self._pool_rng = [], None
         self.plant = build_plant(exp, self.base_dir)
         self._noise_active = self.plant.measurement.active  # fixed by the config
         self.dt = self.plant.timestep
@@ -226,8 +218,10 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         self.limits = DivergenceLimits(
             run.max_abs_x1_rad, run.max_abs_x2_rad, run.max_abs_rate_rad_s
         )
-        self._lim = (run.max_abs_x1_rad, run.max_abs_x2_rad, run.max_abs_rate_rad_s)
+        self._lim = limit_vector(self.limits)  # (|x1|, |x2|, |x3|, |x4|) bounds
+        self._lim_list = self._lim.tolist()  # as Python floats, for the scalar check
         self.x0 = np.array([*exp.plant.initial_angles_rad, *exp.plant.initial_rates_rad_s])
+        self._bounds = low, high
         self._low, self._high = low.tolist(), high.tolist()
         self.action_space = gym.spaces.Box(
             low=low.astype(self.dtype), high=high.astype(self.dtype), dtype=self.dtype
@@ -302,15 +296,11 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         """Seed ``np_random`` as ``gym.Env.reset`` does; return the episode's run seed."""
         super().reset(seed=seed)
         if seed is not None:
-            self._seed_pool = []
             return int(seed)
-        # np_random: seeded from OS entropy if the env never was (Gymnasium's rule). Drawn 64
-        # at a time: one draw costs a tenth of a reset; a new generator starts a new pool.
-        rng = self.np_random
-        if not self._seed_pool or self._pool_rng is not rng:
-            self._seed_pool = rng.integers(0, 2**31 - 1, size=64).tolist()[::-1]
-            self._pool_rng = rng
-        return int(self._seed_pool.pop())
+        # np_random: seeded from OS entropy if the env never was (Gymnasium's rule). One draw
+        # per reset, as Gymnasium's MuJoCo envs draw their reset noise from it: after n
+        # unseeded resets np_random is n draws on from where reset(seed=s) put it.
+        return int(self.np_random.integers(RUN_SEED_BOUND))
 
     def _start(self, run_seed: int, x0: Any) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode with run seed ``run_seed`` from ``x0`` (None: the config's)."""
@@ -351,13 +341,13 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         self._actions = []
         return self._observe(), {
             "t": 0.0,
-            "x": self._state(),
+            "x": self.plant.state,
             "seed": run_seed,
             "y_reset": y_reset,
         }
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """Hold ``action`` (u1, u2) [N] for one control period; return the Gymnasium 5-tuple.
+        """Hold ``action`` (u1, u2) [N; V on the rig] for one control period; return the 5-tuple.
 
         Raises:
             ValueError: the action is not two finite numbers.
@@ -374,14 +364,14 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         loop.act(np.array(u))
         loop.advance(self.control_period_steps)
         k = self._k = self._steps  # the physics steps done, the one that went unstable included
-        x = self._state()
+        x = self.plant.state
         buf = self.plant.buffers
         failure = loop.failure
         if failure is None and k >= self.n_steps and k > k0:
             # The engine checks each state the run goes on from; the env also the final one.
-            lim1, lim2, limv = self._lim
+            lim1, lim2, lim3, lim4 = self._lim_list
             x1, x2, x3, x4 = x.tolist()
-            if not (abs(x1) <= lim1 and abs(x2) <= lim2 and abs(x3) <= limv and abs(x4) <= limv):
+            if not (abs(x1) <= lim1 and abs(x2) <= lim2 and abs(x3) <= lim3 and abs(x4) <= lim4):
                 failure = runaway_cause(k * self.dt, x, self.limits)
         terminated = failure is not None
         truncated = not terminated and k >= self.n_steps
@@ -395,7 +385,7 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
             "t": k * self.dt,
             "x": x,
             "u_applied": buf.u_applied.copy(),
-            **self._constraints(u, x),
+            **constraint_report(np.array(u), x, *self._bounds, self._lim),
         }
         if terminated:
             info["failure"] = failure
@@ -407,30 +397,6 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
         if self._done:
             self.end_episode()
         return obs, float(reward), terminated, truncated, info
-
-    def _constraints(self, u: tuple[float, float], x: np.ndarray) -> dict[str, Any]:
-        """Return the constraint report of a step (safe-control-gym's keys): g ≤ 0 holds."""
-        lo, hi = self._low, self._high
-        lim1, lim2, limv = self._lim
-        ax = np.abs(x)
-        g = np.array(
-            [
-                u[0] - hi[0],
-                lo[0] - u[0],
-                u[1] - hi[1],
-                lo[1] - u[1],
-                ax[0] - lim1,
-                ax[1] - lim2,
-                ax[2] - limv,
-                ax[3] - limv,
-            ]
-        )
-        violated = bool(np.any(g > 0) or not np.all(np.isfinite(g)))
-        return {
-            "constraint_values": g,
-            "constraint_violation": int(violated),
-            "input_saturated": (g[[0, 2]] > 0) | (g[[1, 3]] > 0),
-        }
 
     def end_episode(self) -> None:
         """End the episode in progress, if any: its live recording is written and closed.
@@ -531,7 +497,6 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
             "np_random_seed": self._np_random_seed,
             "episode": None if self._done else self._episode,
             "actions": list(self._actions),
-            "seed_pool": list(self._seed_pool),
         }
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -547,14 +512,8 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
             rng.bit_generator.state = state["np_random"]
             self._np_random = rng
             self._np_random_seed = state["np_random_seed"]
-            self._seed_pool, self._pool_rng = list(state.get("seed_pool", [])), rng
 
     # ------------------------------------------------------------------------ helpers
-    def _state(self) -> np.ndarray:
-        """Return the true state (x1, x2, x3, x4) [rad, rad/s] now, a new array."""
-        buf = self.plant.buffers
-        return np.array([*buf.qpos[buf.x12_index].tolist(), *buf.qvel[buf.x34_index].tolist()])
-
     def _observe(self) -> np.ndarray:
         obs = np.empty(len(OBSERVATION_LABELS), dtype=self.dtype)
         loop = self.loop
@@ -578,7 +537,7 @@ class TRMSEnv(gym.Env[np.ndarray, np.ndarray]):
 
 
 def _action(action: Any) -> tuple[float, float]:
-    """Return ``action`` as two finite floats (u1, u2) [N]; ValueError otherwise."""
+    """Return ``action`` as two finite floats (u1, u2) [N or V]; ValueError otherwise."""
     try:
         if len(action) != 2:
             raise TypeError
@@ -621,13 +580,12 @@ def _period_steps(
     """Return the env step in physics steps: the first period given [s], else 10 ms."""
     given = [p for p in (given_s, env_s, run_s) if p is not None]
     period = given[0] if given else DEFAULT_CONTROL_PERIOD_S
-    ratio = period / dt
-    steps = round(ratio)
-    if not math.isfinite(ratio) or steps < 1 or abs(ratio - steps) > 1e-9 * max(1.0, ratio):
+    steps = whole_steps(period, dt)  # the config's test of a period, for the env's too
+    if steps is None:
         raise ValueError(
             f"control_period_s = {period} s is not a whole multiple of the timestep {dt} s"
         )
-    return int(steps)
+    return steps
 
 
 def _seed_dependent(exp: Experiment) -> bool:

@@ -14,15 +14,32 @@ every 4096 physics steps) and the message of a copy that terminates.
 Copy i gives what a ``TRMSEnv`` of the same arguments gives with the same seeds and actions,
 bit for bit: observations, rewards, terminations, truncations (``max_episode_steps`` as
 Gymnasium's ``TimeLimit``) and ``info`` (the keys of ``TRMSEnv.step`` and ``reset``, batched
-with ``_key`` masks as Gymnasium's vector envs batch them). It autoresets in Gymnasium's
-default ``next-step`` mode (``metadata["autoreset_mode"]``): the step after a copy's episode
-ended resets that copy (reward 0, no termination). ``reset(seed=s)`` seeds copy i with
-``s + i``; an unseeded reset draws each copy's run seed from its own ``np_random``
-(OS entropy when never seeded): the copies differ. ``options={"reset_mask": mask}`` resets
-only the copies ``mask`` selects.
+with ``_key`` masks as Gymnasium's vector envs batch them). It autoresets in each of the
+modes of :class:`gymnasium.vector.AutoresetMode` (``autoreset_mode=``, declared in
+``metadata["autoreset_mode"]``), as Gymnasium's ``SyncVectorEnv`` does:
 
-Not supported: rendering, and plants the batch cannot step (the rig: its motors run in
-Python per step; :func:`~trms_sim.batch.check_batchable` says why).
+* ``NextStep`` (the default): the step after a copy's episode ended resets that copy
+  (reward 0, no termination, its action ignored);
+* ``SameStep``: the step that ends an episode resets the copy at once; it returns the new
+  episode's first observation and reset info, the last observation and step info under
+  ``info["final_obs"]`` and ``info["final_info"]``;
+* ``Disabled``: no autoreset; a copy whose episode ended must be reset with
+  ``reset(options={"reset_mask": mask})`` before the next step (else RuntimeError).
+
+Seeding, as Gymnasium's vector envs seed their sub-envs: ``reset(seed=s)`` resets copy i as
+``TRMSEnv.reset(seed=s + i)`` (its run seed and its ``np_random``); an unseeded reset draws
+each copy's run seed from its own ``np_random`` (OS entropy when never seeded): the copies
+differ. ``options={"reset_mask": mask}`` resets only the copies ``mask`` selects.
+
+The env pickles and deep-copies (``pickle``, ``copy.deepcopy``): the copy rebuilds the MuJoCo
+objects and the thread pool, takes the K states, the generators where they are and each
+copy's noise stream and gust path as far as they were drawn, and continues as the original.
+
+Not supported: rendering, and the rig (``[plant.rig]``, ``plant.model = "trms_rig"``): its
+motors and input delay run in Python between ``mj_step1`` and ``mj_step2``, which
+``mujoco.rollout`` does not call; :class:`TRMSVectorEnv` refuses it with a
+:class:`VectorEnvInputError` (use :class:`~trms_sim.envs.TRMSEnv`, or
+``gymnasium.make_vec(..., vectorization_mode="sync")``).
 """
 
 from __future__ import annotations
@@ -38,13 +55,25 @@ from gymnasium.vector.utils import batch_space
 
 from trms_sim.batch import LockstepPool, check_batchable
 from trms_sim.engine import runaway_cause
+from trms_sim.envs.constraints import constraint_report, limit_vector
 from trms_sim.envs.trms_env import DEFAULT_CONFIG, TRMSEnv
+from trms_sim.errors import BadInputError
 from trms_sim.lockstep import STATE_SPEC, LockstepLayout, rollout_steps
 from trms_sim.plant import Plant
 
-__all__ = ["TRMSVectorEnv"]
+__all__ = ["TRMSVectorEnv", "VectorEnvInputError"]
 
 _BLOCK = Plant.TORQUE_BLOCK_STEPS
+
+_COPIED = (
+    "STATE", "REF", "k", "_elapsed", "_thrust", "_u_prev", "_u_app", "_y", "_fail0_mask",
+    "_autoreset", "_live", "_reads", "_TQ", "_w0", "_wn", "_next_block",
+)  # fmt: skip
+"""The arrays that hold the K copies' episodes: what a pickled copy takes as they are."""
+
+
+class VectorEnvInputError(BadInputError, ValueError):
+    """A :class:`TRMSVectorEnv` argument or config that is not allowed, and what is."""
 
 
 class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
@@ -55,8 +84,8 @@ class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         config, overrides, base_dir: as :class:`~trms_sim.envs.TRMSEnv` takes them.
         max_episode_steps: env steps after which a copy is truncated (Gymnasium's
             ``TimeLimit``); None: only the config's ``run.duration_s`` truncates.
-        autoreset_mode: ``"NextStep"`` (:class:`gymnasium.vector.AutoresetMode`), the only
-            mode supported.
+        autoreset_mode: a :class:`gymnasium.vector.AutoresetMode` or its value
+            (``"NextStep"``, the default, ``"SameStep"``, ``"Disabled"``); see the module doc.
         nthread: the rollout pool's threads; the machine's cores by default.
         **env_kwargs: the other keywords of :class:`~trms_sim.envs.TRMSEnv` (control period,
             reward weights, dtype).
@@ -80,13 +109,19 @@ class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         nthread: int | None = None,
         **env_kwargs: Any,
     ) -> None:
+        # What rebuilds the env in __setstate__ (pickling, deepcopy).
+        self._init_kwargs: dict[str, Any] = {
+            "num_envs": num_envs, "config": config, "overrides": overrides,
+            "base_dir": base_dir, "max_episode_steps": max_episode_steps,
+            "autoreset_mode": autoreset_mode, "nthread": nthread, **env_kwargs,
+        }  # fmt: skip
         if int(num_envs) < 1:
-            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        if AutoresetMode(autoreset_mode) is not AutoresetMode.NEXT_STEP:
-            raise ValueError(f"autoreset_mode {autoreset_mode!r}: only 'NextStep' is supported")
+            raise VectorEnvInputError(f"num_envs must be >= 1, got {num_envs}")
+        self.autoreset_mode = _autoreset_mode(autoreset_mode)
         if env_kwargs.get("render_mode") is not None:
-            raise ValueError("TRMSVectorEnv does not render; use TRMSEnv for frames")
+            raise VectorEnvInputError("TRMSVectorEnv does not render; use TRMSEnv for frames")
         first = TRMSEnv(config, overrides=overrides, base_dir=base_dir, **env_kwargs)
+        _refuse_rig(first)
         self.members = [first] + [
             TRMSEnv(first.experiment, base_dir=first.base_dir, **env_kwargs)
             for _ in range(int(num_envs) - 1)
@@ -97,7 +132,11 @@ class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self.single_action_space = first.action_space
         self.observation_space = batch_space(first.observation_space, K)
         self.action_space = batch_space(first.action_space, K)
-        self.metadata = {**self.metadata, "render_fps": first.metadata["render_fps"]}
+        self.metadata = {
+            **self.metadata,
+            "render_fps": first.metadata["render_fps"],
+            "autoreset_mode": self.autoreset_mode,
+        }
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self.period, self.n, self.dt = first.control_period_steps, first.n_steps, first.dt
         self.pool = LockstepPool(first.plant.model, nthread)
@@ -122,20 +161,20 @@ class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self._fail0: list[str | None] = [None] * K  # a copy that starts beyond its limits
         self._fail0_mask = np.zeros(K, dtype=bool)
         self._autoreset = np.zeros(K, dtype=bool)
+        self._live = np.zeros(K, dtype=bool)  # the copy was reset at least once
+        self._x0: list[np.ndarray | None] = [None] * K  # each episode's x0 option (a copy's)
+        self._reads = np.zeros(K, dtype=np.int64)  # noisy sensor reads since the copy's reset
         self._started = False
         self._ar_k, self._ar_p = np.arange(K), np.arange(P)
         self._lo = first.plant.ctrl_low.astype(float)
         self._hi = first.plant.ctrl_high.astype(float)
-        lim = first.limits
-        self._lim = np.array(
-            [lim.max_abs_x1_rad, lim.max_abs_x2_rad, lim.max_abs_rate_rad_s, lim.max_abs_rate_rad_s]
-        )
-        self._noisy = [i for i, m in enumerate(self.members) if m.plant.corrupts]
-        self._disturbed = [i for i, m in enumerate(self.members) if m.plant.disturbances]
-        if self._disturbed and P > _BLOCK:
+        self._lim = limit_vector(first.limits)
+        self._noisy = np.array([m.plant.corrupts for m in self.members])
+        self._disturbed = np.flatnonzero([bool(m.plant.disturbances) for m in self.members])
+        if self._disturbed.size and P > _BLOCK:
             raise ValueError(f"a control period over {_BLOCK} physics steps with disturbances")
         # Per copy a window of its sampled torques [N·m] (none without disturbances).
-        self._TQ = np.zeros((K, 2 * _BLOCK if self._disturbed else 0, L.nv))
+        self._TQ = np.zeros((K, 2 * _BLOCK if self._disturbed.size else 0, L.nv))
         self._w0 = np.zeros(K, dtype=np.int64)  # the window's first physics step
         self._wn = np.zeros(K, dtype=np.int64)  # its rows filled
         self._next_block = np.zeros(K, dtype=np.int64)  # the next block's first step
@@ -182,9 +221,8 @@ class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         """Start copy i's episode as ``TRMSEnv.reset`` starts it, writing its reset info."""
         m = self.members[i]
         run_seed = m._run_seed(seed)
-        m._reseed(run_seed)
-        plant = m.plant
-        plant.reset(x0=m.x0 if x0 is None else x0, seed=m._measurement_seed())
+        self._x0[i] = None if x0 is None else np.array(x0, dtype=float)
+        plant = self._restart_copy(i, run_seed)
         y_reset = plant.measure()  # the read the engine hands a controller's reset
         mujoco.mj_getState(plant.model, plant.data, self.STATE[i], STATE_SPEC)
         x = self.STATE[i, self._layout.cx]
@@ -198,6 +236,8 @@ class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             self.REF[i] = m.references
         self.k[i] = 0
         self._elapsed[i] = 0
+        self._reads[i] = 2  # the two reads above
+        self._live[i] = True
         self._u_prev[i] = 0.0
         self._u_app[i] = 0.0
         if plant.disturbances:
@@ -207,17 +247,26 @@ class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         info["seed"][i] = run_seed
         info["y_reset"][i] = y_reset
 
+    def _restart_copy(self, i: int, run_seed: int) -> Plant:
+        """Give copy i run seed ``run_seed`` and reset its plant to its episode's x0."""
+        m = self.members[i]
+        m._reseed(run_seed)
+        x0 = self._x0[i]
+        m.plant.reset(x0=m.x0 if x0 is None else x0, seed=m._measurement_seed())
+        return m.plant
+
     # ------------------------------------------------------------------------ step
     def step(
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Hold each copy's action (u1, u2) [N] for one control period; return the 5-tuple.
 
-        Copies whose episode ended at the last step are reset instead (next-step autoreset).
+        Copies whose episode ended are reset as ``autoreset_mode`` says (module doc).
 
         Raises:
             ValueError: ``actions`` is not (K, 2) finite numbers.
-            RuntimeError: a step before the first reset.
+            RuntimeError: a step before the first reset, or (``Disabled``) a step of a copy
+                whose episode ended and that was not reset.
         """
         if not self._started:
             raise RuntimeError("call reset() before step()")
@@ -225,7 +274,13 @@ class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         u = np.asarray(actions, dtype=np.float64)
         if u.shape != (K, 2) or not np.all(np.isfinite(u)):
             raise ValueError(f"actions must be ({K}, 2) finite thrusts (u1, u2) [N], got {u!r}")
-        again = np.flatnonzero(self._autoreset)
+        next_step = self.autoreset_mode is AutoresetMode.NEXT_STEP
+        if not next_step and self._autoreset.any():  # only Disabled leaves ended copies
+            ended = np.flatnonzero(self._autoreset).tolist()
+            raise RuntimeError(
+                f"the episodes of copies {ended} ended (autoreset_mode Disabled): reset them "
+                "with reset(options={'reset_mask': mask}) before the next step"
+            )
         go = np.flatnonzero(~self._autoreset)
         info: dict[str, Any] = {}
         rewards = np.zeros(K)
@@ -233,13 +288,40 @@ class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         truncated = np.zeros(K, dtype=bool)
         if go.size:
             self._advance(u, go, rewards, terminated, truncated, info)
-        if again.size:
-            rinfo = _reset_info(K)
-            for i in again.tolist():
-                self._reset_copy(i, None, None, rinfo)
-            _merge(info, _masked(rinfo, again))
-        self._autoreset = terminated | truncated
+        done = terminated | truncated
+        if next_step:
+            again = np.flatnonzero(self._autoreset)
+            if again.size:
+                _merge(info, self._reset_copies(again))
+            self._autoreset = done
+        elif self.autoreset_mode is AutoresetMode.SAME_STEP and done.any():
+            info = self._same_step_reset(done, info)
+        else:
+            self._autoreset = done
         return self._observe(), rewards, terminated, truncated, info
+
+    def _reset_copies(self, idx: np.ndarray) -> dict[str, Any]:
+        """Reset the copies ``idx`` unseeded (an autoreset); return their batched reset info."""
+        rinfo = _reset_info(self.num_envs)
+        for i in idx.tolist():
+            self._reset_copy(i, None, None, rinfo)
+        return _masked(rinfo, idx)
+
+    def _same_step_reset(self, done: np.ndarray, info: dict[str, Any]) -> dict[str, Any]:
+        """Reset the copies ``done`` now; return the info of a same-step autoreset.
+
+        As Gymnasium's ``SyncVectorEnv``: a copy that ended reports its reset info, its
+        last observation and step info go under ``final_obs`` and ``final_info``.
+        """
+        last = self._observe()
+        final_obs = np.full(self.num_envs, None, dtype=object)
+        for i in np.flatnonzero(done).tolist():
+            final_obs[i] = last[i]
+        out = _restrict(info, ~done)
+        _merge(out, self._reset_copies(np.flatnonzero(done)))
+        out["final_obs"], out["_final_obs"] = final_obs, done.copy()
+        out["final_info"], out["_final_info"] = _restrict(info, done), done.copy()
+        return out
 
     def _advance(
         self,
@@ -257,7 +339,7 @@ class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         # A copy the engine ended at its start runs no physics.
         avail = np.where(self._fail0_mask, 0, np.minimum(P, n - k0))
         self._CTRL[:, :, L.c_ctrl] = uc[:, None, :]
-        if self._disturbed:
+        if self._disturbed.size:
             self._torques(k0, avail)
         rollout_steps(self.pool, self._models, self.STATE, self._CTRL, self._S, self._D)
         X = self._S[:, :, L.cx]  # (K, P, 4), the state after each physics step
@@ -277,10 +359,12 @@ class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self._elapsed[go] += 1
         x = self.STATE[:, L.cx]
         self._y[go] = np.concatenate([x[go], self._thrust[go]], axis=1)
-        for i in self._noisy:
-            if self._autoreset[i]:
-                continue  # reset below: its reset reads the sensors
+        # Each noisy copy draws its read's noise from its own stream (per copy by nature);
+        # a copy reset below is not read here: its reset reads the sensors.
+        noisy = np.flatnonzero(self._noisy & ~self._autoreset)
+        for i in noisy.tolist():
             self.members[i].plant.corrupt(self._y[i])
+        self._reads[noisy] += 1
         ended = self._failures(go, k, x, failed, unstable)
         term = np.zeros(self.num_envs, dtype=bool)
         term[list(ended)] = True
@@ -299,9 +383,11 @@ class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         The same blocks of 4096 steps the plant samples (:meth:`Plant.torque_block`), asked
         for in the same order; each copy keeps a window of them.
         """
-        for i in self._disturbed:
-            need = int(k0[i] + avail[i])
-            while self._w0[i] + self._wn[i] < need:
+        need = k0 + avail
+        d = self._disturbed
+        # Only a copy whose window ends inside the period refills it (every ~4096 steps).
+        for i in d[self._w0[d] + self._wn[d] < need[d]].tolist():
+            while self._w0[i] + self._wn[i] < need[i]:
                 plant = self.members[i].plant
                 start = int(k0[i] - self._w0[i])
                 tail = self._TQ[i, start : self._wn[i]].copy()
@@ -353,8 +439,8 @@ class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             + p2 * a1 * a1
         )
         cost = np.zeros(self.num_envs)
-        for s in range(self.period):
-            cost = np.where(s < count, cost + term[:, s], cost)
+        for s in range(self.period):  # in place where the copy ran step s
+            np.add(cost, term[:, s], out=cost, where=s < count)
         mean: np.ndarray = cost / np.maximum(1.0, count)
         return mean
 
@@ -388,25 +474,12 @@ class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         pen: np.ndarray,
     ) -> dict[str, Any]:
         """Return the batched ``TRMSEnv.step`` info of the copies ``go`` (Gymnasium's masks)."""
-        K, lo, hi, lim = self.num_envs, self._lo, self._hi, self._lim
-        g = np.concatenate(
-            [
-                (u[:, 0] - hi[0])[:, None],
-                (lo[0] - u[:, 0])[:, None],
-                (u[:, 1] - hi[1])[:, None],
-                (lo[1] - u[:, 1])[:, None],
-                np.abs(x) - lim,
-            ],
-            axis=1,
-        )
-        violated = np.any(g > 0, axis=1) | ~np.all(np.isfinite(g), axis=1)
+        K = self.num_envs
         info: dict[str, Any] = {
             "t": self.k * self.dt,
-            "x": x.copy(),
+            "x": x,  # a new array (fancy-indexed from the states)
             "u_applied": self._u_app.copy(),
-            "constraint_values": g,
-            "constraint_violation": violated.astype(int),
-            "input_saturated": (g[:, [0, 2]] > 0) | (g[:, [1, 3]] > 0),
+            **constraint_report(u, x, self._lo, self._hi, self._lim),
         }
         out = _masked(info, go)
         if ended:
@@ -430,6 +503,50 @@ class TRMSVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         for m in self.members:
             m.close()
 
+    # ------------------------------------------------------------------------ copies
+    def __getstate__(self) -> dict[str, Any]:
+        """Return what rebuilds the env: its arguments, generators and the K copies' arrays.
+
+        MuJoCo's objects and the thread pool are not copied but rebuilt. Each copy's noise
+        stream and gust path are copied as how far they were drawn (reads, blocks), replayed
+        from the copy's run seed: their generators are the plant's own.
+        """
+        return {
+            "init": self._init_kwargs,
+            "np_random": _rng_state(self._np_random, self._np_random_seed),
+            "members": [
+                (_rng_state(m._np_random, m._np_random_seed), m._run_seed_now) for m in self.members
+            ],
+            "arrays": {name: np.copy(getattr(self, name)) for name in _COPIED},
+            "x0": [None if x is None else x.copy() for x in self._x0],
+            "fail0": list(self._fail0),
+            "started": self._started,
+        }
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Rebuild the env and bring every copy to where the original's is, bit for bit."""
+        self.__init__(**state["init"])  # type: ignore[misc]
+        self._np_random, self._np_random_seed = _rng_from(state["np_random"])
+        for name, value in state["arrays"].items():
+            setattr(self, name, value)
+        self._x0, self._fail0 = state["x0"], state["fail0"]
+        self._started = state["started"]
+        for i, (rng, run_seed) in enumerate(state["members"]):
+            m = self.members[i]
+            m._np_random, m._np_random_seed = _rng_from(rng)
+            if self._live[i]:
+                self._replay(i, run_seed)
+
+    def _replay(self, i: int, run_seed: int) -> None:
+        """Redraw copy i's noise reads and gust blocks since its reset, as the original did."""
+        plant = self._restart_copy(i, run_seed)
+        if self._noisy[i]:
+            y = np.zeros(len(self._y[i]))
+            for _ in range(int(self._reads[i])):
+                plant.corrupt(y)
+        for start in range(0, int(self._next_block[i]), _BLOCK):
+            plant.torque_block(start)  # a random gust's path grows as it is asked for
+
 
 def _reset_info(K: int) -> dict[str, Any]:
     """Return the arrays of the batched ``TRMSEnv.reset`` info, to fill per copy."""
@@ -441,18 +558,69 @@ def _reset_info(K: int) -> dict[str, Any]:
     }
 
 
+def _autoreset_mode(mode: str | AutoresetMode) -> AutoresetMode:
+    """Return ``mode`` as an :class:`AutoresetMode`; VectorEnvInputError if it is none."""
+    try:
+        return AutoresetMode(mode)
+    except ValueError:
+        allowed = ", ".join(repr(m.value) for m in AutoresetMode)
+        raise VectorEnvInputError(f"autoreset_mode {mode!r} unknown; allowed: {allowed}") from None
+
+
+def _refuse_rig(env: TRMSEnv) -> None:
+    """Raise VectorEnvInputError if ``env``'s plant is the rig (no batch steps it)."""
+    if env.plant.rig is None:
+        return
+    raise VectorEnvInputError(
+        f"plant.rig (plant.model = {env.experiment.plant.model!r}): TRMSVectorEnv cannot step "
+        "the rig, whose motors and input delay run in Python between mj_step1 and mj_step2 "
+        "(mujoco.rollout does not call them); allowed: a plant without [plant.rig]; for the "
+        "rig use TRMSEnv, or gymnasium.make_vec(..., vectorization_mode='sync')"
+    )
+
+
+def _rng_state(rng: np.random.Generator | None, seed: int | None) -> Any:
+    """Return a generator's state and seed for :func:`_rng_from` (None: never made)."""
+    return None if rng is None else (rng.bit_generator.state, seed)
+
+
+def _rng_from(state: Any) -> tuple[np.random.Generator | None, int | None]:
+    """Return the generator and seed :func:`_rng_state` saved (PCG64, Gymnasium's)."""
+    if state is None:
+        return None, None
+    rng = np.random.Generator(np.random.PCG64())
+    rng.bit_generator.state = state[0]
+    return rng, state[1]
+
+
+def _blank(value: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Return ``value`` with the rows ``mask`` leaves out zeroed (None), as Gymnasium fills."""
+    fill: Any = None if value.dtype == object else 0
+    kept = np.asarray(np.where(mask.reshape(-1, *[1] * (value.ndim - 1)), value, fill))
+    return kept.astype(value.dtype, copy=False)
+
+
 def _masked(info: dict[str, Any], idx: np.ndarray) -> dict[str, Any]:
     """Return ``info`` with the rows not in ``idx`` zeroed (None) and Gymnasium's masks."""
     out: dict[str, Any] = {}
     for key, value in info.items():
         mask = np.zeros(len(value), dtype=bool)
         mask[idx] = True
-        if len(idx) == len(value):  # every copy: nothing to blank (the usual step)
-            out[key], out[f"_{key}"] = value, mask
+        # Every copy (the usual step): nothing to blank.
+        out[key] = value if len(idx) == len(value) else _blank(value, mask)
+        out[f"_{key}"] = mask
+    return out
+
+
+def _restrict(info: dict[str, Any], keep: np.ndarray) -> dict[str, Any]:
+    """Return the batched ``info`` of the copies ``keep`` only (a key none has is left out)."""
+    out: dict[str, Any] = {}
+    for key, value in info.items():
+        if key.startswith("_"):
             continue
-        fill = None if value.dtype == object else 0
-        kept = np.asarray(np.where(mask.reshape(-1, *[1] * (value.ndim - 1)), value, fill))
-        out[key], out[f"_{key}"] = kept.astype(value.dtype, copy=False), mask
+        mask = info[f"_{key}"] & keep
+        if mask.any():
+            out[key], out[f"_{key}"] = _blank(value, mask), mask
     return out
 
 
