@@ -653,10 +653,83 @@ def test_a_copy_made_between_unseeded_resets_draws_the_same_next_run_seeds():
     env.reset(seed=3)
     first = [env.reset()[1]["seed"] for _ in range(3)]  # from the generator reset(seed=3) made
     twins = [copy.deepcopy(env), pickle.loads(pickle.dumps(env))]
-    ahead = [env.reset()[1]["seed"] for _ in range(70)]  # past a block of 64 drawn ahead
+    ahead = [env.reset()[1]["seed"] for _ in range(70)]
     for twin in twins:
         assert [twin.reset()[1]["seed"] for _ in range(70)] == ahead
     # Seeded again, the same seeds come again; all 73 differ from one another.
     env.reset(seed=3)
     assert [env.reset()[1]["seed"] for _ in range(3)] == first
     assert len(set(first + ahead)) == 73
+
+
+def test_an_unseeded_reset_draws_one_run_seed_from_np_random_as_gymnasiums_envs_use_it():
+    # Gymnasium's convention: reset(seed=s) makes np_random = seeding.np_random(s); reset()
+    # keeps it and the env draws what its episode needs from it. The truth is Gymnasium's
+    # own seeding utility: each unseeded reset is one integers(2**31 - 1) draw further.
+    from gymnasium.utils import seeding
+
+    from trms_sim.envs.trms_env import RUN_SEED_BOUND
+
+    env = TRMSEnv(overrides=["run.duration_s=0.1"])
+    env.reset(seed=3)
+    truth, seed = seeding.np_random(3)
+    assert env.np_random_seed == seed == 3
+    assert env.np_random.bit_generator.state == truth.bit_generator.state
+    for _ in range(5):
+        want = int(truth.integers(RUN_SEED_BOUND))
+        assert env.reset()[1]["seed"] == want
+        # np_random stands exactly where one draw leaves it: nothing drawn ahead.
+        assert env.np_random.bit_generator.state == truth.bit_generator.state
+    # A draw the user makes from np_random between resets moves the next run seed with it.
+    env.np_random.random()
+    truth.random()
+    assert env.reset()[1]["seed"] == int(truth.integers(RUN_SEED_BOUND))
+
+
+def test_the_rig_env_takes_control_voltages_within_2_5_v_and_steps_as_the_rig_plant_does():
+    # The truth: the same config's rig plant stepped directly (Plant.step, 10 physics steps
+    # per 10 ms env step, the voltage clipped to the rig's ±2.5 V), from the same state.
+    from trms_sim.experiment import build_plant
+
+    env = TRMSEnv("rig_step", overrides=["run.duration_s=0.5"])
+    plant = build_plant(env.experiment, env.base_dir)
+    assert env.plant.input_unit == plant.input_unit == "V"
+    np.testing.assert_array_equal(env.action_space.low, [-2.5, -2.5])
+    np.testing.assert_array_equal(env.action_space.high, [2.5, 2.5])
+    assert env.action_space.dtype == np.float32
+    obs, info = env.reset(seed=0)
+    plant.reset(x0=env.x0, seed=env._measurement_seed())
+    np.testing.assert_array_equal(info["y_reset"], plant.measure())
+    rng = np.random.default_rng(1)
+    for _ in range(env.max_episode_steps):
+        u = rng.uniform(-3.0, 3.0, 2)  # beyond ±2.5 V at times: the plant clips
+        obs, _, terminated, truncated, info = env.step(u.astype(np.float32))
+        u_env = u.astype(np.float32).astype(float)
+        for _ in range(env.control_period_steps):
+            plant.step(u_env)
+        np.testing.assert_allclose(info["x"], plant.state, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(info["u_applied"], np.clip(u_env, -2.5, 2.5))
+        np.testing.assert_array_equal(info["input_saturated"], np.abs(u_env) > 2.5)
+        np.testing.assert_allclose(obs[:6], plant.measure(), rtol=0, atol=1e-6)  # float32
+        assert not terminated
+    assert truncated
+    # The rotor speeds respond to the voltages: the rig's motors ran, not a thrust model.
+    assert np.all(np.isfinite(plant.rotor_speed)) and np.any(plant.rotor_speed != 0.0)
+
+
+def test_the_env_and_the_batch_refuse_a_control_period_by_the_engines_one_check():
+    from trms_sim.batch import run_batch
+    from trms_sim.engine.checks import LoopInputError, check_period
+    from trms_sim.plant import Plant
+
+    for bad in (0, 2.5):
+        with pytest.raises(LoopInputError) as engine:
+            check_period(bad)
+        with pytest.raises(LoopInputError) as batch:
+            run_batch([Plant("trms")], [object()], [lambda t: t], 1.0, control_period_steps=bad)
+        assert str(batch.value) == str(engine.value)
+    # The env's period in seconds: the config's test of a whole multiple of the timestep.
+    with pytest.raises(ValueError, match="whole multiple of the timestep 0.001 s"):
+        TRMSEnv(control_period_s=0.0015)
+    with pytest.raises(ConfigError, match="run.control_period_s: 0.0015 s is not a whole"):
+        TRMSEnv(overrides=["run.control_period_s=0.0015"])
