@@ -378,8 +378,10 @@ class Plant:
     @property
     def state(self) -> np.ndarray:
         """The true state x = (x1, x2, x3, x4) [rad, rad, rad/s, rad/s], a copy."""
-        d = self.data
-        return np.concatenate([d.qpos[self.qpos_adr], d.qvel[self.dof_adr]])
+        # Through Python floats on the buffers' slices: a third of concatenate's cost, and
+        # the Gymnasium env reads it at every step.
+        buf = self.buffers
+        return np.array([*buf.qpos[buf.x12_index].tolist(), *buf.qvel[buf.x34_index].tolist()])
 
     def get_state(self) -> np.ndarray:
         """Return the full state for a later :meth:`set_state`, a flat array.

@@ -118,7 +118,10 @@ class SensorCorruption:
 
     def reseed(self, seed: int) -> None:
         """Restart the noise stream from ``seed`` (as at a plant's reset)."""
-        self._rng = np.random.default_rng(seed)
+        # The generator is made at the first draw: making it (SeedSequence) costs a fifth
+        # of an env reset, and a plant with ideal sensors never draws.
+        self._seed = seed
+        self._rng: np.random.Generator | None = None
         self._noise = np.empty((0, len(MEASUREMENT_LABELS)))
         self._noise_i = 0
 
@@ -134,6 +137,8 @@ class SensorCorruption:
                 y[i] = round(float(y[i]) / res) * res
         elif self.active:
             if self._noise_i >= len(self._noise):
+                if self._rng is None:
+                    self._rng = np.random.default_rng(self._seed)
                 shape = (self.NOISE_BLOCK, len(MEASUREMENT_LABELS))
                 self._noise = self._rng.standard_normal(shape) * self._noise_std
                 self._noise_i = 0
