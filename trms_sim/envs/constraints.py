@@ -58,7 +58,7 @@ def constraint_report(
     g[..., 0:4:2] = u - high
     g[..., 1:4:2] = low - u
     g[..., 4:] = np.abs(x) - lim
-    violated = np.any(g > 0, axis=-1) | ~np.all(np.isfinite(g), axis=-1)
+    violated = (g > 0).any(-1) | ~np.isfinite(g).all(-1)  # methods: cheaper per call
     saturated = (g[..., 0:4:2] > 0) | (g[..., 1:4:2] > 0)
     return {
         "constraint_values": g,
