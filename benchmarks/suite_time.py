@@ -13,7 +13,13 @@ Run from the repository root::
 
 Each measurement goes into ``benchmarks/results/suite_time.json`` (keyed by the load), and the
 generated block ``suite-time`` of ``docs/testing.md`` is rewritten from that file; pytest's
-whole output goes to ``runs/suite_time/load-<N>.log``.
+whole output goes to ``runs/suite_time/load-<N>.log``, and the CPU time of each test file
+(with the ``trms`` runs and other processes its tests waited for; the plugin
+``tests/support/cpu_report.py``) to ``runs/suite_time/cpu-by-file-<N>.txt``.
+
+To see only where the suite's CPU goes, without touching the JSON or the docs::
+
+    python -m benchmarks.suite_time --cpu-only -- -n 2 tests/test_rig.py   # pytest's arguments
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from tests.support import cpu_report
 from tools.docgen import markdown_table, replace_block
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -50,6 +57,8 @@ RESULTS = ROOT / "benchmarks" / "results" / "suite_time.json"
 DOC = ROOT / "docs" / "testing.md"
 LOGS = ROOT / "runs" / "suite_time"
 """Where each measurement's pytest output goes (``load-<N>.log``; runs/ is not committed)."""
+CPU_PLUGIN = ["-p", "tests.support.cpu_report"]
+"""Added to the measured command: the per-test CPU table (it records, it changes nothing)."""
 SAMPLE_S = 5.0
 """How often the load average is read during the suite [s]."""
 
@@ -95,6 +104,28 @@ def summary_line(output: str) -> str:
     return found[-1] if found else "?"
 
 
+def run_pytest(args: list[str], report: Path) -> subprocess.CompletedProcess[str]:
+    """Run pytest with ``args`` as ``make test`` does, the CPU plugin writing into ``report``."""
+    env = {k: v for k, v in os.environ.items() if k not in UNSET}
+    env[cpu_report.ENV] = str(report)
+    for old in report.glob("cpu-*.tsv"):
+        old.unlink()
+    return subprocess.run(
+        [sys.executable, *args, *CPU_PLUGIN], cwd=ROOT, env=env, capture_output=True, text=True
+    )
+
+
+def write_cpu_table(report: Path, out: Path) -> float:
+    """Write the per-file CPU table of ``report``'s tables into ``out``; return the total [s]."""
+    rows = cpu_report.summarise(report)
+    total = sum(seconds for _file, seconds, _n in rows)
+    lines = [f"{'CPU s':>8} {'share':>6} {'tests':>5}  file"]
+    lines += [f"{s:8.1f} {s / total:6.1%} {n:5d}  {f}" for f, s, n in rows]
+    lines.append(f"{total:8.1f} {1:6.0%} {sum(n for *_, n in rows):5d}  total")
+    out.write_text("\n".join(lines) + "\n")
+    return total
+
+
 def measure(load: int) -> dict[str, Any]:
     """Run the suite once with ``load`` busy loops beside it; return what was measured.
 
@@ -111,14 +142,7 @@ def measure(load: int) -> dict[str, Any]:
         sampler.start()
         t0 = time.perf_counter()
         cpu0 = os.times()
-        env = {k: v for k, v in os.environ.items() if k not in UNSET}
-        proc = subprocess.run(
-            [sys.executable, *PYTEST_ARGS, *DURATIONS],
-            cwd=ROOT,
-            env=env,
-            capture_output=True,
-            text=True,
-        )
+        proc = run_pytest([*PYTEST_ARGS, *DURATIONS], LOGS / f"cpu-{load}")
         wall_s = time.perf_counter() - t0
         cpu1 = os.times()
         # The CPU time of the suite and every process it waited for (workers, `trms` runs):
@@ -129,6 +153,7 @@ def measure(load: int) -> dict[str, Any]:
         samples = sampler.stop() or [os.getloadavg()[0]]
     LOGS.mkdir(parents=True, exist_ok=True)  # pytest's whole report, for a failure's diagnosis
     (LOGS / f"load-{load}.log").write_text(proc.stdout + proc.stderr)
+    write_cpu_table(LOGS / f"cpu-{load}", LOGS / f"cpu-by-file-{load}.txt")
     return {
         "busy_loops": load,
         "wall_s": round(wall_s, 1),
@@ -187,12 +212,38 @@ def render(results: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def cpu_only(pytest_args: list[str]) -> int:
+    """Run pytest once with ``pytest_args``; write and print the per-file CPU table."""
+    LOGS.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    load0 = os.getloadavg()[0]
+    proc = run_pytest(["-m", "pytest", "-q", *pytest_args], LOGS / "cpu")
+    (LOGS / "cpu.log").write_text(proc.stdout + proc.stderr)
+    total = write_cpu_table(LOGS / "cpu", LOGS / "cpu-by-file.txt")
+    print((LOGS / "cpu-by-file.txt").read_text(), end="")
+    print(
+        f"{summary_line(proc.stdout)}; {time.perf_counter() - t0:.0f} s wall, {total:.0f} s CPU "
+        f"in tests; load {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"
+    )
+    return proc.returncode
+
+
 def main(argv: list[str] | None = None) -> int:
     """Measure the suite at each ``--load``, store it, rewrite the docs block; 0 if all passed."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--load", type=int, nargs="+", default=[0, 8], help="busy loops beside it")
     ap.add_argument("--docs", type=Path, default=DOC, help="the Markdown file to update")
-    args = ap.parse_args(argv)
+    ap.add_argument(
+        "--cpu-only",
+        action="store_true",
+        help="only run pytest with the arguments after -- and write the per-file CPU table "
+        "to runs/suite_time/cpu-by-file.txt; no JSON, no docs",
+    )
+    argv = sys.argv[1:] if argv is None else argv
+    cut = argv.index("--") if "--" in argv else len(argv)
+    args, pytest_args = ap.parse_args(argv[:cut]), argv[cut + 1 :]
+    if args.cpu_only:
+        return cpu_only(pytest_args)
     results: dict[str, dict[str, Any]] = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
     worst = 0
     for load in args.load:
