@@ -47,16 +47,20 @@ for its linear observer without other changes. :func:`nonlinear_observer` builds
 
 from __future__ import annotations
 
+import functools
 import math
-from typing import Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import scipy.linalg as sla
-import scipy.signal as ssig
-from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from controllers.eso import EstimateViews, ObserverForm, kalman_gain
 from trms_sim.controller import ControllerError, DesignModel, TelemetryField
+from trms_sim.model import zoh
+
+if TYPE_CHECKING:  # filterpy is imported where a filter is built: it imports scipy.stats
+    # (about 1 s of CPU in every process that lists or loads the controllers)
+    from filterpy.kalman import ExtendedKalmanFilter, UnscentedKalmanFilter
 
 __all__ = [
     "EstimatorName",
@@ -177,21 +181,31 @@ def rk4_substeps(A: np.ndarray, Ts: float) -> int:
     return max(1, math.ceil(rho * Ts / _RK4_STEP))
 
 
-class _EKF(ExtendedKalmanFilter):
-    """filterpy's EKF with the mean and Φ of :meth:`DisturbanceModel.exponential_step`."""
+@functools.cache
+def _ekf_class() -> Any:
+    """Return filterpy's EKF with the mean and Φ of :meth:`DisturbanceModel.exponential_step`.
 
-    x: np.ndarray
-    F: np.ndarray
+    The class is made on first use, so that importing this module does not import filterpy.
+    """
+    from filterpy.kalman import ExtendedKalmanFilter
 
-    def __init__(self, model: DisturbanceModel, p: int, Ts: float) -> None:
-        super().__init__(dim_x=model.nz, dim_z=p)
-        self.model = model
-        self.Ts = Ts
+    class _EKF(ExtendedKalmanFilter):
+        x: np.ndarray
+        F: np.ndarray
 
-    def predict_x(self, u: np.ndarray | float = 0) -> None:
-        # filterpy's predict() calls this, then P = F P Fᵀ + Q with the F set here: the
-        # Jacobian at the posterior, as the EKF takes it.
-        self.x, self.F = self.model.exponential_step(self.x, np.asarray(u, dtype=float), self.Ts)
+        def __init__(self, model: DisturbanceModel, p: int, Ts: float) -> None:
+            super().__init__(dim_x=model.nz, dim_z=p)
+            self.model = model
+            self.Ts = Ts
+
+        def predict_x(self, u: np.ndarray | float = 0) -> None:
+            # filterpy's predict() calls this, then P = F P Fᵀ + Q with the F set here: the
+            # Jacobian at the posterior, as the EKF takes it.
+            self.x, self.F = self.model.exponential_step(
+                self.x, np.asarray(u, dtype=float), self.Ts
+            )
+
+    return _EKF
 
 
 class NonlinearObserver(EstimateViews):
@@ -262,10 +276,12 @@ class NonlinearObserver(EstimateViews):
         self.R = np.asarray(R, dtype=float).copy()
         self.P0 = np.asarray(P0, dtype=float).copy()
         self.substeps = int(substeps)
-        self.filter: _EKF | UnscentedKalmanFilter
+        self.filter: ExtendedKalmanFilter | UnscentedKalmanFilter
         if kind == "ekf":
-            self.filter = _EKF(model, p, self.Ts)
+            self.filter = _ekf_class()(model, p, self.Ts)
         else:
+            from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
             points = MerweScaledSigmaPoints(nz, alpha=_UKF_ALPHA, beta=_UKF_BETA, kappa=_UKF_KAPPA)
             self.filter = UnscentedKalmanFilter(
                 dim_x=nz, dim_z=p, dt=self.Ts, hx=self._h, fx=self._fx, points=points
@@ -465,9 +481,7 @@ def nonlinear_observer(
     C = np.zeros((len(rows), n))
     for i, j in enumerate(rows):
         C[i, j] = 1.0
-    G, HB, _, _, _ = ssig.cont2discrete(
-        (A, np.hstack([B, model.B_d]), C, np.zeros((len(rows), 4))), Ts
-    )
+    G, HB = zoh(A, np.hstack([B, model.B_d]), Ts)
     B_dd = np.asarray(HB)[:, 2:]
     P0 = kalman_gain(np.asarray(G), C, B_dd, state_std, d_std, np.array(meas_std)).P_prior
     A_z = model.jacobian(np.concatenate([x_trim, np.zeros(2)]), u_trim)

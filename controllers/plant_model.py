@@ -28,11 +28,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
-import scipy.signal as ssig
 
 from controllers.eso import ESO, ObserverForm
 from controllers.estimators import EstimatorName, NonlinearObserver, nonlinear_observer
 from trms_sim.controller import ControllerError, DesignModel, NominalModel
+from trms_sim.model import zoh
 from trms_sim.params import TABLE1
 
 __all__ = [
@@ -131,7 +131,7 @@ def plant_nominal(
     B_d[2, 0] = B_d[3, 1] = 1.0  # d on the angular accelerations [rad/s²], as eq. (3)
     C = np.zeros((2, n))
     C[0, 0] = C[1, 1] = 1.0
-    G, HB, _, _, _ = ssig.cont2discrete((A, np.hstack([B, B_d]), C, np.zeros((2, 4))), Ts)
+    G, HB = zoh(A, np.hstack([B, B_d]), Ts)
     lo = np.asarray(design.u_min if u_min is None else u_min, dtype=float)
     hi = np.asarray(design.u_max if u_max is None else u_max, dtype=float)
     if np.any(u_trim <= lo) or np.any(u_trim >= hi):

@@ -165,3 +165,24 @@ def test_the_rig_linearisation_exports_with_rotor_speed_states_and_voltage_input
     assert list(sys.input_labels) == ["v1", "v2"]
     np.testing.assert_array_equal(sys.A, lin.A)
     np.testing.assert_array_equal(sys.B, lin.B)
+
+
+@pytest.mark.parametrize("model", ["trms", "trms_rig"])
+def test_zoh_is_bit_for_bit_scipys_cont2discrete_and_python_controls_zoh_sampling(model):
+    import scipy.signal
+
+    from trms_sim.design import PlantDesign
+    from trms_sim.model import zoh
+
+    design = PlantDesign(model)
+    x, u = design.trim(np.array([0.1, -0.2]))
+    A, B = design.linearize(x, u)
+    B = np.hstack([B, np.eye(A.shape[0])[:, 2:4]])  # the inputs and the disturbance columns
+    C = np.eye(A.shape[0])[:2]
+    G, H = zoh(A, B, TS)
+    G_ref, H_ref, *_ = scipy.signal.cont2discrete((A, B, C, np.zeros((2, B.shape[1]))), TS)
+    np.testing.assert_array_equal(G, G_ref)  # the controllers' designs stay bit-identical
+    np.testing.assert_array_equal(H, H_ref)
+    d = ct.sample_system(ct.ss(A, B, C, 0), TS, method="zoh")
+    np.testing.assert_allclose(G, d.A, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(H, d.B, rtol=1e-12, atol=1e-15)

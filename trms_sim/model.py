@@ -28,6 +28,7 @@ __all__ = [
     "mass_matrix",
     "f",
     "f_jacobian",
+    "zoh",
     "lumped_disturbance",
     "NominalModel",
     "nominal_model",
@@ -194,3 +195,21 @@ def lumped_disturbance(
     nom = nominal_model(p) if nominal is None else nominal
     w: np.ndarray = f(x, u, p) - (nom.A @ x + nom.B @ u)
     return w[2:]
+
+
+def zoh(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """Discretise ``x' = A x + B u`` with a zero-order hold of period ``Ts`` [s].
+
+    Returns ``(G, H)`` with G = e^{A Ts} and H = ∫₀^Ts e^{A s} ds B: the block matrix
+    exponential of ``scipy.signal.cont2discrete(..., method="zoh")``, computed the same way
+    (the same matrix, scaled the same way, one ``scipy.linalg.expm``), so the result is bit for
+    bit the same (tests/test_statespace.py checks it). It does not import ``scipy.signal``,
+    which imports ``scipy.stats``: about 1.5 s of CPU in every process that loads the
+    controllers (``trms list``, each ``trms run``, each Dask worker).
+    """
+    import scipy.linalg as sla
+
+    n, m = A.shape[0], B.shape[1]
+    em = np.vstack((np.hstack((A, B)), np.hstack((np.zeros((m, n)), np.zeros((m, m))))))
+    ms = sla.expm(Ts * em)[:n, :]
+    return ms[:, :n], ms[:, n:]
