@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from filterpy.kalman import KalmanFilter
 
 from controllers.eso import (
     ESO,
@@ -106,6 +105,10 @@ def test_predict_without_a_preceding_correct_is_refused():
 
 def test_the_kalman_gain_equals_filterpys_converged_gain():
     qx, qd, rv = (1e-6, 1e-6, 1e-4, 1e-4), (0.05, 0.08), (1e-4, 2e-4)
+    # filterpy is imported here, not at the top: collecting the suite imports every test module
+    # in every worker, and filterpy (it imports scipy.stats) costs about 1 s of CPU each.
+    from filterpy.kalman import KalmanFilter
+
     kg = kalman_gain(G, C, B_dd, qx, qd, rv)
     A_a, _, C_a = augment(G, H, C, B_dd)
     kf = KalmanFilter(dim_x=6, dim_z=2)

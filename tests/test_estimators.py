@@ -19,10 +19,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import control as ct
 import numpy as np
 import pytest
-import scipy.signal as ssig
 
 from controllers.estimators import NonlinearObserver, nonlinear_observer
 from tools.estimator_study import TS, rig_run, rmse
@@ -101,6 +99,10 @@ def test_on_an_affine_model_the_ekf_is_the_linear_kalman_filter(linear):
     obs.P0 = P0
     x0 = np.array([0.1, -0.3, 0.0, 0.0, -20.0, 15.0, 0.2, -0.1])
     obs.reset(x0[:6], x0[6:])
+    # Imported here, not at the top: collecting the suite imports every test module in every
+    # worker, and scipy.signal (it imports scipy.stats) costs about 1 s of CPU per process.
+    import scipy.signal as ssig
+
     # The hand-written filter: z = (x, d), the zero-order hold of the augmented model.
     B_z = np.vstack([linear.B, np.zeros((2, 2))])
     Phi, Gam, _, _, _ = ssig.cont2discrete((A_z, B_z, np.eye(8), np.zeros((8, 2))), TS)
@@ -130,6 +132,12 @@ def test_on_an_affine_model_the_ekf_is_the_linear_kalman_filter(linear):
 def test_the_ekfs_gain_at_its_initial_covariance_is_python_controls_dlqe_gain(linear):
     obs, A_z, H = _linear_ekf(linear)
     obs.correct(np.zeros(2))
+    # Imported here, not at the top: collecting the suite imports every test module in every
+    # worker, and python-control (with scipy.signal and matplotlib.pyplot) costs about 2 s of
+    # CPU per process.
+    import control as ct
+    import scipy.signal as ssig
+
     Phi = ssig.cont2discrete((A_z, np.zeros((8, 1)), np.eye(8), np.zeros((8, 1))), TS)[0]
     Q, R = _documented_noise(A_NOISE, B_NOISE, D_NOISE)
     _, P, _ = ct.dlqe(Phi, np.eye(8), H, Q, R)

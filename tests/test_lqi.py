@@ -15,7 +15,6 @@ import mujoco
 import numpy as np
 import pytest
 import scipy.linalg as sla
-import scipy.signal as ssig
 
 from trms_sim.config import load_experiment
 from trms_sim.controller import ControllerError, DesignModel, make
@@ -52,7 +51,11 @@ def test_the_design_model_satisfies_the_contracts_protocol():
 def test_the_gains_are_the_lqr_of_the_augmented_system_by_scipys_riccati_solver(designed):
     design, ctrl = designed
     n = design.n_x
-    # Independent discretisation (scipy.signal's ZOH) and Riccati solution.
+    # Independent discretisation (scipy.signal's ZOH) and Riccati solution. scipy.signal is
+    # imported here, not at the top: collecting the suite imports every test module in every
+    # worker, and scipy.signal (it imports scipy.stats) costs about 1 s of CPU per process.
+    import scipy.signal as ssig
+
     Phi, Gam, *_ = ssig.cont2discrete(
         (ctrl.A, ctrl.B, np.eye(n), np.zeros((n, 2))), ctrl.Ts, method="zoh"
     )

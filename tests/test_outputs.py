@@ -241,9 +241,15 @@ def test_a_read_only_out_folder_exits_3(tmp_path):
 
 
 # ---------------------------------------------------------------------------- interrupts
+RUN_S = 8.0
+"""The interrupted experiment's length [s]. The first controller's whole run is paid for; the
+second is stopped (SIGSTOP) the moment the test sees it running, so the length need not outlast
+the test's wait: 40 s cost about 10 s of CPU per test, nothing of it asserted."""
+
+
 def run_and_signal(tmp_path: Path, sig: int):
     """Run a 2-controller experiment in a subprocess; signal it inside the second one's run."""
-    cfg = small_config(tmp_path, duration_s=40.0)
+    cfg = small_config(tmp_path, duration_s=RUN_S)
     out = tmp_path / "runs"
     proc = subprocess.Popen(
         [TRMS, "run", cfg, "--out", out, "--quiet"],
@@ -253,7 +259,10 @@ def run_and_signal(tmp_path: Path, sig: int):
     )
     # The first controller (dob_mpc) is complete once its .npz is in the staging folder, and
     # the second (impc) is inside its run once its recorder has opened impc.rrd there: both
-    # are files the run makes, so the signal lands mid-run however slow the machine is.
+    # are files the run makes, so the signal lands mid-run however slow the machine is. Once
+    # seen, the process is stopped (SIGSTOP) at once and the signal sent while it is stopped:
+    # it is delivered, mid-run, when the process continues (SIGCONT), so the second run cannot
+    # finish while this test waits for a core.
     wait_until(
         lambda: (
             bool(list(out.glob(".small.partial-*/dob_mpc.npz")))
@@ -262,7 +271,9 @@ def run_and_signal(tmp_path: Path, sig: int):
         "the second controller's run",
         alive=lambda: proc.poll() is None,
     )
+    proc.send_signal(signal.SIGSTOP)
     proc.send_signal(sig)
+    proc.send_signal(signal.SIGCONT)
     stdout, stderr = proc.communicate(timeout=HANG_S)
     return proc.returncode, stdout, stderr, out
 
@@ -273,7 +284,7 @@ def test_an_interrupted_run_says_what_stopped_and_keeps_the_finished_controller(
     assert code == 130, stderr
     lines = [ln for ln in stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "Traceback" not in stderr, stderr
-    assert "interrupted small: impc had reached t = " in lines[0] and "of 40 s" in lines[0]
+    assert "interrupted small: impc had reached t = " in lines[0] and f"of {RUN_S:g} s" in lines[0]
     kept = out / "small+interrupted"
     assert str(kept) in lines[0] and "kept the finished dob_mpc" in lines[0]
     # The finished controller is whole; the interrupted one is left out, never passed off as done.
@@ -283,12 +294,12 @@ def test_an_interrupted_run_says_what_stopped_and_keeps_the_finished_controller(
     doc = json.loads((kept / "metrics.json").read_text())
     assert list(doc["controllers"]) == ["dob_mpc"]
     assert doc["controllers"]["dob_mpc"]["status"] == "ok"
-    assert doc["controllers"]["dob_mpc"]["duration_s"] == pytest.approx(40.0)
+    assert doc["controllers"]["dob_mpc"]["duration_s"] == pytest.approx(RUN_S)
     stopped = doc["interrupted"]
-    assert stopped["controller"] == "impc" and 0 <= stopped["t_s"] < 40.0
+    assert stopped["controller"] == "impc" and 0 <= stopped["t_s"] < RUN_S
     t_said = float(lines[0].split("reached t = ")[1].split(" s")[0])
     assert t_said == pytest.approx(stopped["t_s"], abs=1e-3)
-    assert Trajectory.load(kept / "dob_mpc.npz").n == 40000
+    assert Trajectory.load(kept / "dob_mpc.npz").n == round(RUN_S / 0.001)  # 1 ms steps
     # Its config.toml names both controllers, so running it finishes the job into runs/small.
     assert 'type = "impc"' in (kept / "config.toml").read_text()
     assert sorted(p.name for p in out.iterdir()) == ["small+interrupted"]  # no staging left

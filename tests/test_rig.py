@@ -643,10 +643,12 @@ def test_trms_run_on_a_rig_scenario_flies_every_controller_and_writes_their_outp
     scenario, tmp_path
 ):
     # Every controller a rig scenario ships flies it (issue 23; tests/test_rig_flight.py judges
-    # the whole runs): the command exits 0 and writes each one's outputs. The first 10 s (the
-    # pitch step up; a sixth of the circle) keep it cheap.
+    # the whole runs): the command exits 0 and writes each one's outputs. What this checks (the
+    # command builds, runs and writes every controller the scenario lists) does not depend on
+    # the length, so the first 2 s keep it cheap (10 s cost about 10 s of CPU for the two
+    # scenarios; the flights themselves are tests/test_rig_flight.py's).
     args = ["run", str(EXPERIMENTS / f"{scenario}.toml"), "--out", str(tmp_path), "--quiet"]
-    res = runner.invoke(app, [*args, "--set", "run.duration_s=10.0"])
+    res = runner.invoke(app, [*args, "--set", "run.duration_s=2.0"])
     assert res.exit_code == 0, res.output
     out = tmp_path / scenario
     doc = json.loads((out / "metrics.json").read_text())

@@ -15,22 +15,33 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-ct = pytest.importorskip("control", reason="needs the control extra: pip install -e '.[control]'")
-
-from controllers.eso import ESO  # noqa: E402
-from trms_sim.model import OPERATING_POINT, nominal_model  # noqa: E402
-from trms_sim.params import TABLE1  # noqa: E402
-from trms_sim.plant import Plant  # noqa: E402
+from controllers.eso import ESO
+from trms_sim.model import OPERATING_POINT, nominal_model
+from trms_sim.params import TABLE1
+from trms_sim.plant import Plant
 
 ROOT = Path(__file__).resolve().parent.parent
 TS = 0.002  # a control period of two physics steps [s]
+
+
+@pytest.fixture(scope="module")
+def ct():
+    """python-control, imported by the tests that use it (a skip without the extra).
+
+    Not imported at the top: collecting the suite imports every test module in every worker,
+    and python-control (with the scipy.signal and matplotlib.pyplot it imports) costs about
+    2 s of CPU per process.
+    """
+    return pytest.importorskip(
+        "control", reason="needs the control extra: pip install -e '.[control]'"
+    )
 
 
 def _names(sys_):
     return list(sys_.state_labels), list(sys_.input_labels), list(sys_.output_labels)
 
 
-def test_the_nominal_model_exports_as_a_continuous_statespace_with_the_papers_names():
+def test_the_nominal_model_exports_as_a_continuous_statespace_with_the_papers_names(ct):
     nom = nominal_model(TABLE1, Ts=TS)
     sys_c = nom.to_statespace()
     assert isinstance(sys_c, ct.StateSpace) and sys_c.isctime(strict=True)
@@ -41,7 +52,7 @@ def test_the_nominal_model_exports_as_a_continuous_statespace_with_the_papers_na
     np.testing.assert_array_equal(sys_c.D, np.zeros((2, 2)))
 
 
-def test_the_discrete_export_is_g_and_h_which_is_python_controls_euler_sampling():
+def test_the_discrete_export_is_g_and_h_which_is_python_controls_euler_sampling(ct):
     nom = nominal_model(TABLE1, Ts=TS)
     sys_d = nom.to_statespace(discrete=True)
     assert sys_d.isdtime(strict=True) and sys_d.dt == TS
@@ -58,7 +69,7 @@ def test_the_discrete_export_is_g_and_h_which_is_python_controls_euler_sampling(
     assert np.max(np.abs(zoh.B - nom.H)) > 1e-6
 
 
-def test_the_plants_linearisation_exports_and_still_unpacks_as_a_and_b():
+def test_the_plants_linearisation_exports_and_still_unpacks_as_a_and_b(ct):
     plant = Plant()
     lin = plant.linearize(OPERATING_POINT, np.zeros(2))
     A, B = lin
@@ -95,7 +106,7 @@ AXES = [([0, 2, 4], 0), ([1, 3, 5], 1)]
 
 
 @pytest.mark.parametrize("bandwidth_rad_s", [20.0, 40.0, 80.0])
-def test_ackermanns_formula_in_python_control_gives_the_esos_bandwidth_gain(bandwidth_rad_s):
+def test_ackermanns_formula_in_python_control_gives_the_esos_bandwidth_gain(bandwidth_rad_s, ct):
     nom = nominal_model(TABLE1, Ts=TS)
     eso = ESO.from_nominal(nom, design="bandwidth", bandwidth_rad_s=bandwidth_rad_s)
     A_a, C_a = _augmented(nom)
@@ -109,7 +120,7 @@ def test_ackermanns_formula_in_python_control_gives_the_esos_bandwidth_gain(band
     np.testing.assert_allclose(np.sort(np.abs(eso.error_eigenvalues)), pole, rtol=0, atol=1e-4)
 
 
-def test_python_controls_dlqe_gives_the_esos_kalman_gain():
+def test_python_controls_dlqe_gives_the_esos_kalman_gain(ct):
     nom = nominal_model(TABLE1, Ts=TS)
     qx, qd, rv = (1e-5, 1e-5, 1e-3, 1e-3), (0.05, 0.08), (1e-4, 2e-4)
     eso = ESO.from_nominal(
@@ -153,7 +164,7 @@ def test_the_core_imports_none_of_the_optional_integrations():
     assert res.returncode == 0, res.stderr
 
 
-def test_the_rig_linearisation_exports_with_rotor_speed_states_and_voltage_inputs():
+def test_the_rig_linearisation_exports_with_rotor_speed_states_and_voltage_inputs(ct):
     from trms_sim.plant import Plant
     from trms_sim.rig import RigConfig
 
@@ -168,7 +179,7 @@ def test_the_rig_linearisation_exports_with_rotor_speed_states_and_voltage_input
 
 
 @pytest.mark.parametrize("model", ["trms", "trms_rig"])
-def test_zoh_is_bit_for_bit_scipys_cont2discrete_and_python_controls_zoh_sampling(model):
+def test_zoh_is_bit_for_bit_scipys_cont2discrete_and_python_controls_zoh_sampling(model, ct):
     import scipy.signal
 
     from trms_sim.design import PlantDesign
