@@ -288,9 +288,13 @@ def run_env(settings: Settings, log: Log) -> dict:
     steps = 200 if settings.quick else 2000
     log(f"env: {steps} steps x {settings.repeats} repeats, periods 1 and 5")
     out = run(steps, settings.repeats)
-    log("env: reset and a 64-copy sync vector env, beside Gymnasium's InvertedPendulum-v5")
+    log("env: reset and a sync vector env, beside Gymnasium's InvertedPendulum-v5")
+    # Quick: 8 copies, not 64 (each copy is a model of its own to build; the calls are the same).
     out["reset_and_vector"] = run_reset_and_vector(
-        50 if settings.quick else 200, settings.repeats, steps=20 if settings.quick else 100
+        50 if settings.quick else 200,
+        settings.repeats,
+        k=8 if settings.quick else 64,
+        steps=20 if settings.quick else 100,
     )
     return out
 

@@ -52,6 +52,11 @@ class Settings:
         osqp_tolerances: OSQP eps candidates for the solver comparison, loosest first.
         rig_scenarios: rig experiment name -> overrides, for the rig's budgets
             (:mod:`benchmarks.rig`).
+        solver_variants: the labels of the solver comparison's variants to replay (None: all
+            of :func:`benchmarks.solvers.variants`).
+        shared_probes: run a section's memory probes in one process, each configuration in a
+            child forked after the imports (:func:`benchmarks.probe.run_probes`), instead of
+            one fresh interpreter each: the quick mode's saving of every probe's imports.
     """
 
     quick: bool
@@ -68,6 +73,8 @@ class Settings:
     rig_scenarios: dict[str, tuple[str, ...]] = field(
         default_factory=lambda: {"rig_step": (), "rig_circle": ()}
     )
+    solver_variants: tuple[str, ...] | None = None
+    shared_probes: bool = False
 
 
 FULL = Settings(
@@ -103,6 +110,10 @@ QUICK = Settings(
     osqp_tolerances=(1e-6,),
     # 1 s of the step scenario: 20 updates at the 50 ms period, 100 at the LQI's 10 ms.
     rig_scenarios={"rig_step": ("run.duration_s=1.0",)},
+    # Each solver path once (DAQP and OSQP; the shortcut, the split and the saturated shortcut
+    # each off once): the full run's other four variants combine these switches.
+    solver_variants=("daqp", "daqp no-saturated", "daqp no-shortcut", "daqp no-split", "osqp"),
+    shared_probes=True,
 )
 
 

@@ -15,7 +15,9 @@ Commands:
 
 * ``build --horizon N``: build the IMPC with horizon N;
 * ``run --controller KEY [--record] [--set key=value ...]``: build and run the step scenario
-  for one controller, with or without a Rerun recording to a temporary file.
+  for one controller, with or without a Rerun recording to a temporary file;
+* ``forked``: a JSON list of such command lines on stdin, each run in a child forked after
+  the imports (:func:`run_probes` with ``shared``); one JSON list on stdout.
 """
 
 from __future__ import annotations
@@ -101,8 +103,7 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Parse the probe command, run it, print its JSON line."""
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description="memory probe, one configuration per process")
     sub = ap.add_subparsers(dest="cmd", required=True)
     b = sub.add_parser("build")
@@ -111,24 +112,80 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--controller", required=True)
     r.add_argument("--record", action="store_true")
     r.add_argument("--set", action="append", default=[])
-    args = ap.parse_args(argv)
-    out = _build(args) if args.cmd == "build" else _run(args)
-    print(json.dumps(out))
+    sub.add_parser("forked", help="read a JSON list of probe command lines on stdin")
+    return ap
 
 
-def run_probe(args: list[str]) -> dict[str, Any]:
+def _probe(args: argparse.Namespace) -> dict[str, Any]:
+    return _build(args) if args.cmd == "build" else _run(args)
+
+
+def _forked(argvs: list[list[str]]) -> list[dict[str, Any]]:
+    """Run each probe command line in a child forked from this process once it has imported
+    what every probe imports: each child's resident set starts as this process's, and its
+    baseline and peak are its own (``VmHWM`` is per process); no child sees another's work."""
+    import trms_sim.config
+    import trms_sim.controller
+    import trms_sim.experiment
+    import trms_sim.model
+    import trms_sim.recording  # noqa: F401 - imported before the fork, once for every child
+
+    results = []
+    for argv in argvs:
+        args = _parser().parse_args(argv)
+        r, w = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the child: one probe, its JSON on the pipe, no cleanup of the parent's
+            os.close(r)
+            code = 0
+            try:
+                os.write(w, json.dumps(_probe(args)).encode())
+            except BaseException as exc:  # noqa: BLE001 - reported by the parent
+                os.write(w, json.dumps({"error": repr(exc)}).encode())
+                code = 1
+            os._exit(code)
+        os.close(w)
+        with os.fdopen(r, "rb") as f:
+            text = f.read().decode()
+        _, status = os.waitpid(pid, 0)
+        result = json.loads(text) if text else {"error": f"probe {argv} died ({status})"}
+        if "error" in result or os.waitstatus_to_exitcode(status) != 0:
+            raise SystemExit(f"probe {argv} failed: {result.get('error')}")
+        results.append(result)
+    return results
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Parse the probe command, run it, print its JSON line."""
+    args = _parser().parse_args(argv)
+    if args.cmd == "forked":
+        print(json.dumps(_forked(json.loads(sys.stdin.read()))))
+    else:
+        print(json.dumps(_probe(args)))
+
+
+def run_probe(args: list[str], stdin: str | None = None) -> Any:
     """Run a probe in a fresh interpreter (this one's) and return its JSON result."""
     proc = subprocess.run(
         [sys.executable, "-m", "benchmarks.probe", *args],
         cwd=ROOT,
+        input=stdin,
         capture_output=True,
         text=True,
         check=False,
     )
     if proc.returncode != 0:
         raise RuntimeError(f"probe {args} failed ({proc.returncode}): {proc.stderr[-2000:]}")
-    result: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
-    return result
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def run_probes(argvs: list[list[str]], *, shared: bool = False) -> list[dict[str, Any]]:
+    """Run the probes, each in a fresh interpreter, or with ``shared`` each in a child forked
+    from one interpreter after the imports (the quick mode: one start-up for all of them)."""
+    if shared:
+        results: list[dict[str, Any]] = run_probe(["forked"], stdin=json.dumps(argvs))
+        return results
+    return [run_probe(a) for a in argvs]
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.common import RERUN_FIXED, ROOT, Log, Settings
-from benchmarks.probe import run_probe
+from benchmarks.probe import run_probes
 
 RUN_IMPORTS = (
     "import mujoco, numpy, trms_sim.cli, trms_sim.experiment, trms_sim.recording, "
@@ -48,8 +48,13 @@ def _wall(cmd: list[str]) -> float:
     return wall
 
 
-def run_e2e(settings: Settings, log: Log) -> dict[str, Any]:
-    """Time ``trms run experiments/paper_step.toml`` and its parts; medians over the repeats."""
+def run_e2e(settings: Settings, log: Log, imports_wall_s: float | None = None) -> dict[str, Any]:
+    """Time ``trms run experiments/paper_step.toml`` and its parts; medians over the repeats.
+
+    ``imports_wall_s``: in the quick mode, the profile section's ``python -X importtime`` run
+    of the same imports [s] (its ``process_wall_s``) stands for the timed imports, which are
+    then not run again (one process of every import less; the full run times its own).
+    """
     trms = _trms()
     cfg = "experiments/paper_step.toml"
     with tempfile.TemporaryDirectory(prefix="trms-e2e-") as tmp:
@@ -73,6 +78,9 @@ def run_e2e(settings: Settings, log: Log) -> dict[str, Any]:
         }
         _wall(cmds["trms --version"])  # warm the OS file cache: every repeat then alike
         walls: dict[str, list[float]] = {k: [] for k in cmds}
+        if imports_wall_s is not None:
+            walls["imports of a run"] = [imports_wall_s] * settings.e2e_repeats
+            del cmds["imports of a run"]
         for rep in range(settings.e2e_repeats):
             log(f"trms run end to end, repeat {rep + 1}/{settings.e2e_repeats}")
             for label, cmd in cmds.items():
@@ -91,11 +99,12 @@ def run_e2e(settings: Settings, log: Log) -> dict[str, Any]:
 def run_memory(settings: Settings, log: Log) -> dict[str, Any]:
     """Peak memory of one step-scenario run per controller, recorded and not, one process each."""
     overrides = [a for o in settings.scenarios["paper_step"] for a in ("--set", o)]
-    out: dict[str, Any] = {}
+    argvs: dict[str, list[str]] = {}
     for key in ("impc", "dob_mpc"):
         for record in (False, True):
             label = f"{key}{'+record' if record else ''}"
-            log(f"memory probe: {label}")
-            args = ["run", "--controller", key, *overrides] + (["--record"] if record else [])
-            out[label] = run_probe(args)
-    return out
+            record_arg = ["--record"] if record else []
+            argvs[label] = ["run", "--controller", key, *overrides, *record_arg]
+    log(f"memory probes: {', '.join(argvs)}")
+    results = run_probes(list(argvs.values()), shared=settings.shared_probes)
+    return dict(zip(argvs, results, strict=True))

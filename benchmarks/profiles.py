@@ -93,12 +93,14 @@ _LINE = re.compile(r"^import time:\s+(\d+) \|\s+(\d+) \|( *)(\S+)$")
 
 def profile_imports() -> dict[str, Any]:
     """``python -X importtime`` of a run's imports: the top-level packages, slowest first."""
+    t0 = time.perf_counter()
     proc = subprocess.run(
         [sys.executable, "-X", "importtime", "-c", RUN_IMPORTS],
         capture_output=True,
         text=True,
         check=True,
     )
+    wall_s = time.perf_counter() - t0
     top: dict[str, int] = {}
     for line in proc.stderr.splitlines():
         m = _LINE.match(line)
@@ -112,6 +114,7 @@ def profile_imports() -> dict[str, Any]:
     return {
         "imports": RUN_IMPORTS,
         "total_s": sum(top.values()) / 1e6,
+        "process_wall_s": wall_s,  # the whole process: start-up, the imports, the exit
         "top": [{"package": k, "cumulative_s": v / 1e6} for k, v in rows[:TOP]],
     }
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import sys
 import time
 import traceback
@@ -43,6 +44,15 @@ from benchmarks.common import (
 
 def _log(msg: str) -> None:
     print(f"[bench {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def _cpu_s() -> float:
+    """Return the CPU time [s] of this process and of the children it has waited for."""
+    own, kids = (
+        resource.getrusage(resource.RUSAGE_SELF),
+        resource.getrusage(resource.RUSAGE_CHILDREN),
+    )
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def _sweep_results() -> dict[str, Any]:
@@ -116,6 +126,15 @@ def _environment_with_blas(command: str, blas: int | None) -> tuple[dict[str, An
     return env, default_threads
 
 
+def _quick_imports(doc: dict[str, Any], settings: Settings) -> float | None:
+    """Return the quick mode's import time [s], the profile's ``-X importtime`` process (timed
+    once for both sections); None in the full run, which times the imports in ``e2e`` too."""
+    if not settings.quick or not isinstance(doc.get("profile"), dict):
+        return None
+    wall: float | None = doc["profile"].get("imports", {}).get("process_wall_s")
+    return wall
+
+
 def run_all(settings: Settings, blas: int | None, command: str, log: Log = _log) -> dict[str, Any]:
     """Run every section; return the results document (not yet cleaned for JSON)."""
     from benchmarks.bench_env import run_env
@@ -131,6 +150,7 @@ def run_all(settings: Settings, blas: int | None, command: str, log: Log = _log)
     env, default_threads = _environment_with_blas(command, blas)
     doc: dict[str, Any] = {"quick": settings.quick, "repeats": settings.repeats, "environment": env}
     timings: dict[str, float] = {}
+    cpu: dict[str, float] = {}
     t_all = time.perf_counter()
 
     failed: dict[str, str] = {}
@@ -138,7 +158,7 @@ def run_all(settings: Settings, blas: int | None, command: str, log: Log = _log)
     def section(name: str, fn: Callable[[], Any], default: Any = None) -> Any:
         # One failing section (a peer library, a subprocess) must not lose the others' minutes
         # of measurements: it is recorded, the run goes on, and main() exits non-zero.
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu_s()
         log(f"section {name} ...")
         try:
             out = fn()
@@ -146,8 +166,8 @@ def run_all(settings: Settings, blas: int | None, command: str, log: Log = _log)
             failed[name] = traceback.format_exc()
             log(f"section {name} FAILED:\n{failed[name]}")
             out = {"error": failed[name].strip().splitlines()[-1]} if default is None else default
-        timings[name] = time.perf_counter() - t0
-        log(f"section {name}: {timings[name]:.1f} s")
+        timings[name], cpu[name] = time.perf_counter() - t0, _cpu_s() - c0
+        log(f"section {name}: {timings[name]:.1f} s wall, {cpu[name]:.1f} s CPU")
         return out
 
     with blas_threads(blas), quiet_stdout():
@@ -166,14 +186,14 @@ def run_all(settings: Settings, blas: int | None, command: str, log: Log = _log)
     doc["env"] = section("env", lambda: run_env(settings, log))
     doc["profile"] = section("profile", lambda: run_profile(settings, log))
     doc["memory"] = section("memory", lambda: run_memory(settings, log))
-    doc["e2e"] = section("e2e", lambda: run_e2e(settings, log))
+    doc["e2e"] = section("e2e", lambda: run_e2e(settings, log, _quick_imports(doc, settings)))
     doc["sweeps"] = _sweep_results()
     doc["batch"] = _results_file("bench_batch.json")
     doc["vector_env"] = _results_file("bench_env_vector.json")
     doc["targets"] = section("targets", lambda: evaluate(doc), [])
     doc["failed_sections"] = failed
     env["load_average_end"] = list(os.getloadavg())
-    env["section_seconds"] = timings
+    env |= {"section_seconds": timings, "section_cpu_s": cpu}  # cpu: children's included
     env["total_seconds"] = time.perf_counter() - t_all
     return doc
 

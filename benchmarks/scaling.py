@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.common import Log, Settings, load, median_of, per_step_stats
-from benchmarks.probe import run_probe
+from benchmarks.probe import run_probes
 from controllers.dob_mpc import dp_gains
 from trms_sim.config import Experiment
 from trms_sim.controller import NominalModel, make
@@ -78,7 +78,7 @@ def run_scaling(settings: Settings, log: Log) -> dict[str, Any]:
     nom = nominal_model(TABLE1, Ts=exp.control_period_steps * exp.plant.timestep_s)
     W = PAPER_WEIGHTS
     Q, R, P = (np.diag(np.asarray(w, dtype=float)) for w in (W.Q, W.R, W.P))
-    rows = []
+    rows: list[dict[str, Any]] = []
     for N in settings.horizons:
         params = {"horizon_steps": N}
         build, gains, dob_build, impc_steps, dob_steps = [], [], [], [], []
@@ -92,17 +92,19 @@ def run_scaling(settings: Settings, log: Log) -> dict[str, Any]:
             dob_build.append(_build_time("dob_mpc", nom, params))
             impc_steps.append(_steps(exp, "impc", params))
             dob_steps.append(_steps(exp, "dob_mpc", params))
-        probe = run_probe(["build", "--horizon", str(N)])
         rows.append(
             {
                 "N": N,
                 "qp_variables": N * nom.m,
                 "impc_setup_s": float(np.median(build)),
-                "impc_memory": _memory("impc", nom, params) | probe,
+                "impc_memory": _memory("impc", nom, params),
                 "impc_per_step": median_of(impc_steps),
                 "dob_dp_gains_s": float(np.median(gains)),
                 "dob_setup_s": float(np.median(dob_build)),
                 "dob_per_step": median_of(dob_steps),
             }
         )
+    argvs = [["build", "--horizon", str(N)] for N in settings.horizons]
+    for row, probe in zip(rows, run_probes(argvs, shared=settings.shared_probes), strict=True):
+        row["impc_memory"] |= probe
     return {"segment_s": exp.run.duration_s, "scenario": exp.name, "rows": rows}

@@ -213,6 +213,8 @@ def run_solvers(settings: Settings, log: Log) -> tuple[dict[str, Any], dict[str,
     u_ref = traj.u_cmd[traj.ctrl_index]
     cal = calibrate_osqp(exp, traj, settings.osqp_tolerances, log)
     var = variants(cal["eps"])
+    if settings.solver_variants is not None:
+        var = {k: v for k, v in var.items() if k in settings.solver_variants}
     raw: dict[str, list[dict[str, np.ndarray]]] = {k: [] for k in var}
     for rep in range(settings.repeats):
         log(f"solver variants, repeat {rep + 1}/{settings.repeats}")

@@ -65,8 +65,8 @@ def wheel(tmp_path_factory) -> Wheel:
     return Wheel(path, names, sources, site)
 
 
-def test_a_wheel_install_finds_the_model_inside_the_package(wheel, tmp_path):
-    names, sources, site = wheel.names, wheel.sources, wheel.site
+def test_a_wheel_install_finds_the_model_inside_the_package(wheel, installed):
+    names, sources = wheel.names, wheel.sources
     shipped = {p.relative_to(ROOT / "models").as_posix() for p in (ROOT / "models").glob("*.xml")}
     assert {f"trms_sim/models/{name}" for name in shipped} <= names
     # PEP 561 markers: type checkers trust the annotations of the installed packages.
@@ -77,64 +77,38 @@ def test_a_wheel_install_finds_the_model_inside_the_package(wheel, tmp_path):
     generators = ("trms_sim/reproduction", "trms_sim/docgen", "trms_sim/generate_")
     assert not [n for n in names if n.startswith(generators)]
     assert not [n for n, text in sources.items() if "def schema_markdown" in text]
-    # The unpacked wheel comes first on the path, ahead of the editable install.
-    probe = (
-        "import trms_sim, trms_sim.assets as a\n"
-        "from trms_sim.plant import Plant\n"
-        "p = Plant.load()\n"
-        "print(trms_sim.__file__)\n"
-        "print(a.model_path())\n"
-        "print(p.model.nq)\n"
-    )
-    out = subprocess.run(
-        [sys.executable, "-c", probe],
-        check=True,
-        capture_output=True,
-        text=True,
-        cwd=tmp_path,
-        env={"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin"},
-    ).stdout.split()
-    assert Path(out[0]).is_relative_to(site)
-    assert Path(out[1]) == site / "trms_sim" / "models" / "trms.xml"
-    assert out[2] == "2"  # the two hinges: the real model was loaded
+    # Installed (not editable, outside the checkout), the package loads its model from there:
+    # the fresh venv's probe (one process for every fact of the installed package).
+    package = installed.venv.site / "trms_sim"
+    facts = installed.facts
+    assert Path(facts["package"]) == package / "__init__.py"
+    assert Path(facts["model"]) == Path(facts["model_default"]) == package / "models" / "trms.xml"
+    assert facts["nq"] == 2  # the two hinges: the real model was loaded
 
 
-def test_a_wheel_ships_the_experiments_and_runs_one_by_name(wheel, tmp_path):
+def test_a_wheel_ships_the_experiments_and_runs_one_by_name(wheel, installed):
     import json
 
-    names, site = wheel.names, wheel.site
     src = ROOT / "experiments"
     shipped = {p.relative_to(src).as_posix() for p in src.rglob("*.toml")}
-    assert shipped and {f"trms_sim/experiments/{n}" for n in shipped} <= names
-    env = {"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin", "MUJOCO_GL": "egl"}
-
-    def trms(*args: str) -> subprocess.CompletedProcess:
-        return subprocess.run(
-            [sys.executable, "-m", "trms_sim.cli", *args],
-            capture_output=True,
-            text=True,
-            cwd=tmp_path,
-            env=env,
-        )
-
-    listing = trms("list", "--json")
-    assert listing.returncode == 0, listing.stderr
-    doc = json.loads(listing.stdout, parse_constant=_no_constants)
+    assert shipped and {f"trms_sim/experiments/{n}" for n in shipped} <= wheel.names
+    # The installed package's `trms list` and `trms run` by name (the fresh venv's runs: the
+    # same commands that a run from the unpacked wheel made, now from a real install).
+    site = installed.venv.site
+    assert installed.listing.returncode == 0, installed.listing.stderr
+    doc = json.loads(installed.listing.stdout, parse_constant=_no_constants)
     by_name = {e["name"]: e for e in doc["experiments"]}
     assert {Path(n).stem for n in shipped if "/" not in n} == set(by_name)
     assert Path(by_name["paper_step"]["path"]).is_relative_to(site)
-    # By name, from the wheel: no experiments/ folder is anywhere near the working directory.
-    out = tmp_path / "runs"
-    ran = trms(
-        "run", "paper_step", "--duration", "0.05", "--no-record", "--out", str(out), "--json"
-    )
+    # By name, from the package: no experiments/ folder is anywhere near the working directory.
+    ran = installed.ran
     assert ran.returncode == 0, ran.stderr
     (run,) = json.loads(ran.stdout, parse_constant=_no_constants)["runs"]
     assert run["experiment"] == "paper_step" and Path(run["config"]).is_relative_to(site)
-    metrics = json.loads((out / "paper_step" / "metrics.json").read_text())
+    metrics = json.loads((installed.runs / "paper_step" / "metrics.json").read_text())
     assert sorted(metrics["controllers"]) == ["dob_mpc", "impc"]
     assert metrics["provenance"]["git"] == {"commit": "not a checkout", "dirty": None}
-    unknown = trms("run", "no_such_experiment")
+    unknown = installed.unknown
     assert unknown.returncode == 2 and "paper_step" in unknown.stderr
     assert len(unknown.stderr.strip().splitlines()) == 1
 
@@ -176,6 +150,7 @@ import gymnasium as gym
 from trms_sim.model import OPERATING_POINT, nominal_model
 from trms_sim.plant import Plant
 
+p = Plant.load()
 nom = nominal_model(Ts=0.002)
 sys_c, sys_d = nom.to_statespace(), nom.to_statespace(discrete=True)
 euler = control.sample_system(sys_c, 0.002, method="euler")
@@ -188,6 +163,8 @@ print(json.dumps({
     "models_dir": str(a.MODELS_DIR),
     "experiments_dir": str(a.EXPERIMENTS_DIR),
     "model": str(a.model_path("trms")),
+    "model_default": str(a.model_path()),
+    "nq": p.model.nq,
     "env_config": str(trms_sim.envs.DEFAULT_CONFIG),
     "env_obs": len(obs),
     "states": list(lin.state_labels),
@@ -267,8 +244,41 @@ def venv(wheel, tmp_path_factory) -> Venv:
     return Venv(root, python, site, installed.stdout + installed.stderr)
 
 
+@dataclass(frozen=True)
+class Installed:
+    """What the fresh venv's package did, run once for every test of the module."""
+
+    venv: Venv
+    work: Path
+    facts: dict
+    listing: subprocess.CompletedProcess
+    runs: Path
+    ran: subprocess.CompletedProcess
+    unknown: subprocess.CompletedProcess
+
+
+@pytest.fixture(scope="module")
+def installed(venv, tmp_path_factory) -> Installed:
+    # Each command of the installed package runs once (each start imports the whole stack,
+    # seconds of CPU); the tests read what it printed and wrote.
+    import json
+
+    work = tmp_path_factory.mktemp("work")  # outside the checkout: nothing of it is near
+    probe = venv.run("python", "-c", _INSTALLED_PROBE, cwd=work)
+    assert probe.returncode == 0, probe.stderr
+    facts = json.loads(probe.stdout, parse_constant=_no_constants)
+    listing = venv.run("trms", "list", "--json", cwd=work)
+    # trms run on a shipped experiment, by name, recording on (the default).
+    runs = work / "runs"
+    ran = venv.run(
+        "trms", "run", "paper_step", "--duration", "0.5", "--out", str(runs), "--json", cwd=work
+    )
+    unknown = venv.run("trms", "run", "no_such_experiment", cwd=work)
+    return Installed(venv, work, facts, listing, runs, ran, unknown)
+
+
 def test_the_wheel_in_a_fresh_venv_runs_records_lists_and_exports_from_site_packages(
-    venv, tmp_path
+    installed,
 ):
     import json
 
@@ -279,13 +289,10 @@ def test_the_wheel_in_a_fresh_venv_runs_records_lists_and_exports_from_site_pack
     from trms_sim.recording import read_recording
     from trms_sim.trajectory import Trajectory
 
-    work = tmp_path / "work"  # outside the checkout: nothing of it is near
-    work.mkdir()
+    venv, work = installed.venv, installed.work
     assert not work.resolve().is_relative_to(ROOT)
     # Everything came from the installed package: code, models, experiments, the env's config.
-    probe = venv.run("python", "-c", _INSTALLED_PROBE, cwd=work)
-    assert probe.returncode == 0, probe.stderr
-    facts = json.loads(probe.stdout, parse_constant=_no_constants)
+    facts = installed.facts
     assert not [p for p in facts["sys_path"] if p and Path(p).resolve().is_relative_to(ROOT)]
     package = venv.site / "trms_sim"
     assert Path(facts["package"]) == package / "__init__.py"
@@ -304,7 +311,7 @@ def test_the_wheel_in_a_fresh_venv_runs_records_lists_and_exports_from_site_pack
     assert facts["euler_err"] < 1e-15 and facts["dt"] == 0.002
 
     # trms list: the experiments of the installed package, by name.
-    listing = venv.run("trms", "list", "--json", cwd=work)
+    listing = installed.listing
     assert listing.returncode == 0, listing.stderr
     experiments = json.loads(listing.stdout, parse_constant=_no_constants)["experiments"]
     shipped = sorted(p.stem for p in (ROOT / "experiments").glob("*.toml"))
@@ -312,10 +319,9 @@ def test_the_wheel_in_a_fresh_venv_runs_records_lists_and_exports_from_site_pack
     assert all(Path(e["path"]).is_relative_to(package / "experiments") for e in experiments)
 
     # trms run on a shipped experiment, by name, recording on (the default).
-    out = work / "runs"
-    ran = venv.run("trms", "run", "paper_step", "--duration", "0.5", "--out", str(out), cwd=work)
+    ran = installed.ran
     assert ran.returncode == 0, ran.stderr
-    folder = out / "paper_step"
+    folder = installed.runs / "paper_step"
     metrics = json.loads((folder / "metrics.json").read_text(), parse_constant=_no_constants)
     assert sorted(metrics["controllers"]) == ["dob_mpc", "impc"]
     for name in ("dob_mpc", "impc"):
