@@ -141,12 +141,13 @@ def _tables(text: str) -> list[str]:
 @pytest.fixture(scope="module")
 def regenerated(tmp_path_factory):
     """The paper scenarios and the fair study, run afresh at the recorded tuned parameters."""
+    from tests.support.shared_runs import paper_results
     from tools.reproduction import document as doc
-    from tools.reproduction.analysis import run_scenario
     from tools.reproduction.study import load_tuned, matched_speed_r
 
     out = tmp_path_factory.mktemp("reproduction")
-    results = {s: run_scenario(s, out, log=lambda _: None) for s in doc.PAPER_SCENARIOS}
+    # The paper runs are made once per session: tests/test_regression.py reads them too.
+    results = paper_results(tmp_path_factory)
     tuned = load_tuned()
     study = doc.run_study(results, tuned, matched_speed_r(log=lambda _: None), out, log=print)
     return results, study

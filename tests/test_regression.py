@@ -8,7 +8,8 @@ The values were computed once and live in tests/pinned/closed_loop.json (never i
 Tolerance: 1e-6 relative; the runs are deterministic (run_controller pins BLAS to one thread),
 so any larger change is a change of behaviour. If it is intended, run
 ``python -m tests.pins --update`` (or ``make pins``) and commit the file with the change: the
-diff then shows the old and the new values. One run per scenario serves the whole module.
+diff then shows the old and the new values. One run per scenario serves the whole module (the
+paper scenarios' serve tests/test_docs_current.py too: tests/support/shared_runs.py).
 """
 
 from __future__ import annotations
@@ -23,8 +24,16 @@ KEYS = pins.keys()
 
 
 @pytest.fixture(scope="module")
-def fresh() -> dict[str, float]:
-    return pins.pinned_values(pins.all_runs())
+def fresh(tmp_path_factory) -> dict[str, float]:
+    # The paper scenarios' runs are the session's shared ones (tests/test_docs_current.py
+    # reads them too; their metrics.json, the same metrics as pins.run_scenario's); the short
+    # rig runs are this module's own.
+    from tests.support.shared_runs import paper_results
+
+    paper = paper_results(tmp_path_factory)
+    runs = {s: paper[s].metrics for s in pins.SCENARIOS}
+    runs |= {s: pins.run_scenario(s) for s in pins.RIG_RUNS}
+    return pins.pinned_values(runs)
 
 
 def test_the_pinned_file_holds_exactly_the_pinned_quantities_and_its_tolerance():
