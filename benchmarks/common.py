@@ -57,6 +57,7 @@ class Settings:
         shared_probes: run a section's memory probes in one process, each configuration in a
             child forked after the imports (:func:`benchmarks.probe.run_probes`), instead of
             one fresh interpreter each: the quick mode's saving of every probe's imports.
+        memory_overrides: overrides of the memory probes' runs after the step scenario's own.
     """
 
     quick: bool
@@ -75,6 +76,7 @@ class Settings:
     )
     solver_variants: tuple[str, ...] | None = None
     shared_probes: bool = False
+    memory_overrides: tuple[str, ...] = ()
 
 
 FULL = Settings(
@@ -114,6 +116,9 @@ QUICK = Settings(
     # each off once): the full run's other four variants combine these switches.
     solver_variants=("daqp", "daqp no-saturated", "daqp no-shortcut", "daqp no-split", "osqp"),
     shared_probes=True,
+    # The memory probes run the step twice each (once under tracemalloc): 0.2 s of it, the
+    # first pair of steps included, is a run of every part whose memory they report.
+    memory_overrides=("run.duration_s=0.2",),
 )
 
 

@@ -98,7 +98,8 @@ def run_e2e(settings: Settings, log: Log, imports_wall_s: float | None = None) -
 
 def run_memory(settings: Settings, log: Log) -> dict[str, Any]:
     """Peak memory of one step-scenario run per controller, recorded and not, one process each."""
-    overrides = [a for o in settings.scenarios["paper_step"] for a in ("--set", o)]
+    scenario = (*settings.scenarios["paper_step"], *settings.memory_overrides)
+    overrides = [a for o in scenario for a in ("--set", o)]
     argvs: dict[str, list[str]] = {}
     for key in ("impc", "dob_mpc"):
         for record in (False, True):
