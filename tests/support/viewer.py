@@ -129,7 +129,10 @@ class HeadlessViewer:
             return None
         try:
             return self.client.take_screenshot(found.view_id)
-        except ConnectionError:
+        except (ConnectionError, TimeoutError):
+            # TimeoutError: the viewer's own wait for the software renderer's frame ran out
+            # (beside 8 busy loops, `benchmarks.suite_time --load 8` at 6724083): the view is
+            # not drawn yet, which the caller's poll already handles.
             return None
 
     def wait_drawn(
